@@ -1,0 +1,137 @@
+"""The DDPG / TD3 learner: networks, targets, optimisers and one update step.
+
+DDPG is this learner with one critic, no target smoothing and no policy delay.
+One learner with batch ``workers x batch_size`` takes the same step as that many
+Baselines MPI workers averaging their gradients. A multi-process setup can wrap
+it by all-reducing gradients in ``grad_hook`` before each optimiser step.
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Callable
+from contextlib import nullcontext
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from torch import nn
+
+from herkit import losses
+from herkit.config import AgentConfig
+from herkit.envs import EnvSpec
+from herkit.networks import Actor, Critics
+
+
+@dataclass(frozen=True)
+class TensorBatch:
+    """A learner batch on the learner's device; inputs are normalised (obs, goal)."""
+
+    inputs: torch.Tensor
+    next_inputs: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+
+
+class Learner:
+    def __init__(
+        self,
+        spec: EnvSpec,
+        config: AgentConfig,
+        device: torch.device,
+        seed: int,
+        grad_hook: Callable[[list[nn.Parameter]], None] | None = None,
+    ) -> None:
+        assert config.gamma is not None and config.n_critics is not None, "resolve the config first"
+        assert config.target_noise is not None and config.policy_delay is not None
+        self.config, self.spec, self.device = config, spec, device
+        self.grad_hook = grad_hook
+        torch.manual_seed(seed)
+        in_dim = spec.obs_dim + spec.goal_dim
+        self.actor = Actor(in_dim, spec.action_dim, config.hidden_size, config.hidden_layers, spec.max_action).to(device)
+        self.critic = Critics(
+            in_dim, spec.action_dim, config.hidden_size, config.hidden_layers, spec.max_action, config.n_critics
+        ).to(device)
+        self.actor_target = copy.deepcopy(self.actor).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        fused = device.type in ("cpu", "cuda")
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=fused)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr, fused=fused)
+        self.generator = torch.Generator(device=device)
+        self.generator.manual_seed(seed + 1)
+        self.gamma = float(config.gamma)
+        horizon_return = 1.0 / (1.0 - self.gamma)
+        self.clip_range = (-horizon_return, 0.0) if config.clip_return else None
+        self.updates = 0
+        self._autocast: Any = (
+            (lambda: torch.autocast(device.type, dtype=torch.bfloat16))
+            if config.precision == "bf16"
+            else nullcontext
+        )
+
+    def update(self, batch: TensorBatch) -> dict[str, torch.Tensor]:
+        """One critic step, and an actor step every ``policy_delay`` updates.
+
+        Returns detached scalar tensors (no device sync): loss/critic, q/mean and,
+        on actor steps, loss/actor.
+        """
+        cfg = self.config
+        with torch.no_grad(), self._autocast():
+            next_action = losses.smoothed_target_action(
+                self.actor_target(batch.next_inputs), cfg.target_noise or 0.0, cfg.target_noise_clip,
+                self.spec.max_action, self.generator,
+            )
+            next_q = self.critic_target(batch.next_inputs, next_action).float()
+        target = losses.critic_target(batch.reward, next_q, self.gamma, self.clip_range)
+        with self._autocast():
+            q = self.critic(batch.inputs, batch.action).float()
+        critic_loss = losses.critic_loss(q, target)
+        self._step(self.critic_opt, critic_loss, self.critic)
+        metrics = {"loss/critic": critic_loss.detach(), "q/mean": q.detach()[0].mean()}
+        self.updates += 1
+        if self.updates % (cfg.policy_delay or 1) == 0:
+            with self._autocast():
+                action = self.actor(batch.inputs)
+                q_pi = self.critic(batch.inputs, action)[0].float()
+            actor_loss = losses.actor_loss(q_pi, action.float(), self.spec.max_action, cfg.action_l2)
+            self._step(self.actor_opt, actor_loss, self.actor)
+            metrics["loss/actor"] = actor_loss.detach()
+            if cfg.target_update == "actor_step":
+                self.update_targets()
+        return metrics
+
+    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, module: nn.Module) -> None:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.grad_hook is not None:
+            self.grad_hook(list(module.parameters()))
+        optimizer.step()
+
+    @torch.no_grad()
+    def update_targets(self) -> None:
+        """target <- polyak * target + (1 - polyak) * online, for actor and critics."""
+        for online, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
+            t_params, o_params = list(target.parameters()), list(online.parameters())
+            torch._foreach_lerp_(t_params, o_params, 1.0 - self.config.polyak)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "actor_target": self.actor_target.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "generator": self.generator.get_state(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.actor_target.load_state_dict(state["actor_target"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        self.generator.set_state(state["generator"])
+        self.updates = int(state["updates"])

@@ -1,0 +1,78 @@
+"""Run logs: progress.csv (rewritten atomically each epoch), TensorBoard, console lines."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from herkit.checkpoint import atomic_write_text
+
+COLUMNS = (
+    "epoch",
+    "env_steps",
+    "updates",
+    "wall_s",
+    "epoch_s",
+    "test/success_rate",
+    "test/mean_return",
+    "train/success_rate",
+    "loss/critic",
+    "loss/actor",
+    "q/mean",
+    "buffer/episodes",
+)
+
+
+def write_progress(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    """Write all rows; atomic, so a crash leaves the previous complete file."""
+    columns = list(COLUMNS) + sorted({k for r in rows for k in r} - set(COLUMNS))
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=columns, lineterminator="\n")
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: _fmt(row.get(k)) for k in columns})
+    atomic_write_text(path, buf.getvalue())
+
+
+def _fmt(value: Any) -> Any:
+    if isinstance(value, float):
+        return repr(value) if math.isfinite(value) else str(value)
+    return "" if value is None else value
+
+
+def read_progress(path: Path) -> list[dict[str, float]]:
+    """Read a progress.csv into rows of floats (empty cells become NaN)."""
+    with open(path, newline="") as f:
+        return [{k: float(v) if v != "" else math.nan for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+class TensorBoard:
+    """Scalars per epoch; on resume, events after the resumed epoch are purged, never duplicated."""
+
+    def __init__(self, directory: Path, purge_step: int | None) -> None:
+        from torch.utils.tensorboard import SummaryWriter
+
+        self.writer = SummaryWriter(str(directory), purge_step=purge_step)
+
+    def log(self, row: dict[str, Any]) -> None:
+        step = int(row["epoch"])
+        for key, value in row.items():
+            if key != "epoch" and isinstance(value, (int, float)) and math.isfinite(value):
+                self.writer.add_scalar(key, value, step)
+        self.writer.flush()
+
+    def close(self) -> None:
+        self.writer.close()
+
+
+def summary_line(row: dict[str, Any], epochs: int) -> str:
+    width = len(str(epochs))
+    return (
+        f"epoch {int(row['epoch']):>{width}}/{epochs} | steps {int(row['env_steps']):>9,} | "
+        f"test {row['test/success_rate']:.3f} | train {row['train/success_rate']:.3f} | "
+        f"critic {row['loss/critic']:.4f} | Q {row['q/mean']:7.3f} | {row['epoch_s']:6.1f} s"
+    )

@@ -1,0 +1,77 @@
+"""The one Policy object: actor + normaliser stats, used by training rollouts,
+evaluation, demo recording, rendering and :func:`herkit.load_policy`."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+import torch
+
+from herkit.envs import EnvSpec
+from herkit.networks import Actor
+from herkit.normalizer import InputNormalizer
+
+
+class Policy:
+    """Deterministic goal-conditioned policy ``pi(observation, desired_goal)``.
+
+    ``policy(obs)`` takes one observation dict as Gymnasium returns it, or a dict
+    of batched arrays, and returns the action(s) as a float32 numpy array.
+    """
+
+    def __init__(self, actor: Actor, normalizer: InputNormalizer, spec: EnvSpec, device: torch.device) -> None:
+        self.actor, self.normalizer, self.spec, self.device = actor, normalizer, spec, device
+
+    @property
+    def env_id(self) -> str:
+        return self.spec.env_id
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        """Batched deterministic actions for raw (obs, goal) arrays of shape (batch, dim)."""
+        inputs = torch.from_numpy(self.normalizer(obs, goal)).to(self.device)
+        return self.actor(inputs).float().cpu().numpy()
+
+    def __call__(self, observation: Mapping[str, Any]) -> np.ndarray:
+        obs = np.asarray(observation["observation"], np.float32)
+        goal = np.asarray(observation["desired_goal"], np.float32)
+        if obs.shape[-1] != self.spec.obs_dim or goal.shape[-1] != self.spec.goal_dim:
+            raise ValueError(
+                f"policy for {self.env_id} expects observation dim {self.spec.obs_dim} and goal dim "
+                f"{self.spec.goal_dim}, got {obs.shape} and {goal.shape}"
+            )
+        single = obs.ndim == 1
+        action = self.act(obs.reshape(-1, self.spec.obs_dim), goal.reshape(-1, self.spec.goal_dim))
+        return action[0] if single else action
+
+    def state_dict(self) -> dict[str, Any]:
+        """Everything needed to rebuild the policy, weights_only-loadable."""
+        return {
+            "spec": dataclasses.asdict(self.spec),
+            "hidden_size": self.actor.net[0].out_features,
+            "hidden_layers": (len(self.actor.net) - 1) // 2,
+            "clip_obs": self.normalizer.clip_obs,
+            "norm_eps": self.normalizer.obs.eps,
+            "clip_norm": self.normalizer.obs.clip,
+            "actor": {k: v.detach().cpu() for k, v in self.actor.state_dict().items()},
+            "normalizer": self.normalizer.state_dict(),
+        }
+
+    @classmethod
+    def from_state_dict(cls, state: Mapping[str, Any], device: torch.device | str = "cpu") -> Policy:
+        spec = EnvSpec(**state["spec"])
+        device = torch.device(device)
+        actor = Actor(
+            spec.obs_dim + spec.goal_dim, spec.action_dim, int(state["hidden_size"]), int(state["hidden_layers"]),
+            spec.max_action,
+        )
+        actor.load_state_dict(state["actor"])
+        actor.to(device).eval()
+        normalizer = InputNormalizer(
+            spec.obs_dim, spec.goal_dim, float(state["clip_obs"]), float(state["norm_eps"]), float(state["clip_norm"])
+        )
+        normalizer.load_state_dict(state["normalizer"])
+        return cls(actor, normalizer, spec, device)

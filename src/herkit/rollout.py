@@ -1,0 +1,244 @@
+"""Env pools and episode collection, shared by training, testing and evaluation.
+
+Every env steps a whole batch of episodes in lock-step, with one batched policy
+call per step across all envs. With ``processes > 0`` the envs live in worker
+processes (a minimal pipe protocol); a worker that dies is detected and named.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import signal
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from multiprocessing.connection import Connection, wait
+from typing import Any
+
+import numpy as np
+
+from herkit.envs import EnvSpec, make_env
+
+StepResult = tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]
+ActFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
+
+
+class WorkerError(RuntimeError):
+    """A rollout worker process died or raised."""
+
+
+def _stack(observations: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
+    return {k: np.stack([np.asarray(o[k], np.float32) for o in observations]) for k in observations[0]}
+
+
+class _Envs:
+    """A list of envs stepped in this process."""
+
+    def __init__(self, env_id: str, n: int) -> None:
+        self.envs = [make_env(env_id) for _ in range(n)]
+
+    def reset(self, seeds: Sequence[int]) -> dict[str, np.ndarray]:
+        return _stack([env.reset(seed=int(s))[0] for env, s in zip(self.envs, seeds, strict=True)])
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        results = [env.step(a) for env, a in zip(self.envs, actions, strict=True)]
+        obs = _stack([r[0] for r in results])
+        reward = np.asarray([r[1] for r in results], np.float32)
+        terminated = np.asarray([r[2] for r in results], bool)
+        success = np.asarray([float(r[4].get("is_success", 0.0)) for r in results], np.float32)
+        return obs, reward, terminated, success
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()
+
+
+def _worker_main(conn: Connection, env_id: str, n: int) -> None:
+    # Ctrl-C goes to the whole process group; the parent decides what to do.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        envs = _Envs(env_id, n)
+        conn.send(("ok", None))
+        while True:
+            cmd, data = conn.recv()
+            if cmd == "reset":
+                conn.send(("ok", envs.reset(data)))
+            elif cmd == "step":
+                conn.send(("ok", envs.step(data)))
+            elif cmd == "close":
+                envs.close()
+                conn.send(("ok", None))
+                return
+    except (EOFError, BrokenPipeError):
+        return
+    except Exception as exc:  # report to the parent instead of dying silently
+        conn.send(("error", f"{type(exc).__name__}: {exc}"))
+
+
+class EnvPool:
+    """``n_envs`` envs, stepped in this process or split over ``processes`` workers."""
+
+    def __init__(self, env_id: str, n_envs: int, processes: int = 0, timeout_s: float = 120.0) -> None:
+        self.env_id, self.n_envs, self.timeout_s = env_id, n_envs, timeout_s
+        self.local: _Envs | None = None
+        self.procs: list[mp.process.BaseProcess] = []
+        self.conns: list[Connection] = []
+        if processes <= 0:
+            self.local = _Envs(env_id, n_envs)
+            self.splits = [n_envs]
+            return
+        processes = min(processes, n_envs)
+        self.splits = [len(s) for s in np.array_split(np.arange(n_envs), processes)]
+        ctx = mp.get_context("spawn")  # no fork of a process holding torch threads
+        for n in self.splits:
+            parent, child = ctx.Pipe()
+            proc = ctx.Process(target=_worker_main, args=(child, env_id, n), daemon=True)
+            proc.start()
+            child.close()
+            self.procs.append(proc)
+            self.conns.append(parent)
+        for i in range(len(self.procs)):
+            self._receive(i)
+
+    def _receive(self, i: int) -> Any:
+        conn, proc = self.conns[i], self.procs[i]
+        ready = wait([conn, proc.sentinel], timeout=self.timeout_s)
+        if conn in ready:
+            try:
+                status, payload = conn.recv()
+            except (EOFError, ConnectionResetError):
+                status, payload = "dead", None
+            if status == "ok":
+                return payload
+            if status == "error":
+                raise WorkerError(f"rollout worker {i} (pid {proc.pid}) failed: {payload}")
+        if not ready:
+            raise WorkerError(f"rollout worker {i} (pid {proc.pid}) did not answer within {self.timeout_s:.0f} s")
+        proc.join(timeout=1.0)
+        code = proc.exitcode
+        how = f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
+        raise WorkerError(f"rollout worker {i} (pid {proc.pid}) died ({how})")
+
+    def _broadcast(self, cmd: str, data: Sequence[Any]) -> list[Any]:
+        offsets = np.cumsum([0, *self.splits])
+        for i, conn in enumerate(self.conns):
+            try:
+                conn.send((cmd, data[offsets[i] : offsets[i + 1]]))
+            except (BrokenPipeError, ConnectionResetError):
+                pass  # _receive names the dead worker
+        return [self._receive(i) for i in range(len(self.conns))]
+
+    def reset(self, seeds: Sequence[int]) -> dict[str, np.ndarray]:
+        if self.local is not None:
+            return self.local.reset(seeds)
+        parts = self._broadcast("reset", list(seeds))
+        return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        if self.local is not None:
+            return self.local.step(actions)
+        parts = self._broadcast("step", actions)
+        obs = {k: np.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
+        return obs, *(np.concatenate([p[j] for p in parts]) for j in (1, 2, 3))  # type: ignore[return-value]
+
+    def close(self) -> None:
+        if self.local is not None:
+            self.local.close()
+        for conn, proc in zip(self.conns, self.procs, strict=True):
+            try:
+                if proc.is_alive():
+                    conn.send(("close", None))
+            except (BrokenPipeError, ConnectionResetError, OSError):
+                pass
+        for proc in self.procs:
+            proc.join(timeout=2.0)
+            if proc.is_alive():
+                proc.kill()
+        self.procs, self.conns = [], []
+
+    def __enter__(self) -> EnvPool:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+@dataclass(frozen=True)
+class Exploration:
+    """Baselines' behaviour policy: Gaussian noise, then a random action with prob random_eps."""
+
+    noise_eps: float
+    random_eps: float
+    max_action: float
+
+    def __call__(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        noisy = action + self.noise_eps * self.max_action * rng.standard_normal(action.shape)
+        noisy = np.clip(noisy, -self.max_action, self.max_action)
+        random_action = rng.uniform(-self.max_action, self.max_action, action.shape)
+        take_random = rng.random(action.shape[0]) < self.random_eps
+        return np.where(take_random[:, None], random_action, noisy).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class EpisodeBatch:
+    """Episodes in the time-index convention of :mod:`herkit.her`, plus outcomes."""
+
+    episodes: dict[str, np.ndarray]
+    success: np.ndarray  # is_success at the last step
+    returns: np.ndarray  # undiscounted sum of env rewards
+
+
+def run_episodes(
+    pool: EnvPool,
+    spec: EnvSpec,
+    act: ActFn,
+    seeds: Sequence[int],
+    exploration: Exploration | None = None,
+    rng: np.random.Generator | None = None,
+    on_step: Callable[[dict[str, np.ndarray]], None] | None = None,
+) -> EpisodeBatch:
+    """Run one episode in every env of the pool, ``spec.horizon`` steps each."""
+    n, horizon = pool.n_envs, spec.horizon
+    obs = np.empty((n, horizon + 1, spec.obs_dim), np.float32)
+    achieved = np.empty((n, horizon + 1, spec.goal_dim), np.float32)
+    desired = np.empty((n, horizon, spec.goal_dim), np.float32)
+    actions = np.empty((n, horizon, spec.action_dim), np.float32)
+    returns = np.zeros(n, np.float32)
+    o = pool.reset(seeds)
+    obs[:, 0], achieved[:, 0] = o["observation"], o["achieved_goal"]
+    success = np.zeros(n, np.float32)
+    for t in range(horizon):
+        desired[:, t] = o["desired_goal"]
+        a = act(o["observation"], o["desired_goal"])
+        if exploration is not None:
+            assert rng is not None
+            a = exploration(a, rng)
+        actions[:, t] = a
+        o, reward, terminated, success = pool.step(a)
+        if terminated.any() and t < horizon - 1:
+            raise RuntimeError(
+                f"{spec.env_id} terminated an episode at step {t + 1} of {horizon}; herkit needs fixed-length episodes"
+            )
+        obs[:, t + 1], achieved[:, t + 1] = o["observation"], o["achieved_goal"]
+        returns += reward
+        if on_step is not None:
+            on_step(o)
+    episodes = {"obs": obs, "achieved_goal": achieved, "desired_goal": desired, "action": actions}
+    return EpisodeBatch(episodes=episodes, success=success, returns=returns)
+
+
+def run_many(
+    pool: EnvPool,
+    spec: EnvSpec,
+    act: ActFn,
+    n_episodes: int,
+    rng: np.random.Generator,
+) -> EpisodeBatch:
+    """Deterministic episodes in rounds of ``pool.n_envs``; extras of the last round are dropped."""
+    batches = []
+    while sum(b.success.shape[0] for b in batches) < n_episodes:
+        seeds = rng.integers(0, 2**31 - 1, size=pool.n_envs)
+        batches.append(run_episodes(pool, spec, act, seeds))
+    episodes = {k: np.concatenate([b.episodes[k] for b in batches])[:n_episodes] for k in batches[0].episodes}
+    success = np.concatenate([b.success for b in batches])[:n_episodes]
+    returns = np.concatenate([b.returns for b in batches])[:n_episodes]
+    return EpisodeBatch(episodes, success, returns)

@@ -1,0 +1,395 @@
+"""The training loop: epochs of cycles of (rollouts, normaliser update, updates).
+
+Per cycle (Baselines' HER): every env runs one exploring episode, the episodes
+go to the buffer, the normalisers are updated from HER-sampled transitions of
+those new episodes, then ``batches_per_cycle`` learner updates at batch
+``workers x batch_size``, then (by default) one Polyak target update. Per
+epoch: ``workers x test_rollouts`` deterministic test episodes, one CSV row,
+checkpoints.
+
+Interrupts (Ctrl-C, SIGTERM) stop at the next cycle boundary with a checkpoint
+of the exact state there; ``--resume`` continues from it. A SIGKILL loses at
+most the epoch in progress: the last epoch-end checkpoint resumes exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from herkit import checkpoint
+from herkit.config import Config, ConfigError, describe, from_dict, resolve
+from herkit.envs import EnvSpec, RewardFn, probe
+from herkit.her import Transitions, sample_transitions
+from herkit.learner import Learner, TensorBatch
+from herkit.logger import TensorBoard, summary_line, write_progress
+from herkit.normalizer import InputNormalizer
+from herkit.policy import Policy
+from herkit.replay import ReplayBuffer
+from herkit.rollout import EnvPool, Exploration, run_episodes, run_many
+
+STREAMS = ("sample", "explore", "env", "test")
+
+
+class TrainingError(RuntimeError):
+    """Training stopped on a fault (non-finite loss, dead worker); the last good checkpoint is kept."""
+
+
+class Interrupted(Exception):
+    """Stopped by SIGINT / SIGTERM after writing a checkpoint."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+def resolve_device(name: str) -> torch.device:
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ConfigError("--device cuda, but torch sees no CUDA device (is this the CPU build of torch?)")
+    return torch.device(name)
+
+
+def versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": sys.version.split()[0]}
+    for name in ("herkit", "torch", "numpy", "gymnasium", "gymnasium-robotics", "mujoco"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    return out
+
+
+def git_commit() -> str | None:
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=5, check=True
+        )
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=here, capture_output=True, text=True, timeout=5)
+        return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def default_run_dir(config: Config) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{config.env.env_id}-{config.agent.algo}-s{config.train.seed}-{stamp}"
+
+
+@dataclass
+class EpochAccumulator:
+    """Sums of per-update metrics within an epoch (tensors: no device sync per update)."""
+
+    sums: dict[str, Any] = field(default_factory=dict)
+    counts: dict[str, int] = field(default_factory=dict)
+
+    def add(self, metrics: dict[str, Any]) -> None:
+        for key, value in metrics.items():
+            self.sums[key] = self.sums.get(key, 0.0) + value
+            self.counts[key] = self.counts.get(key, 0) + 1
+
+    def mean(self, key: str) -> float:
+        if not self.counts.get(key):
+            return float("nan")
+        return float(self.sums[key]) / self.counts[key]
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"sums": {k: float(v) for k, v in self.sums.items()}, "counts": dict(self.counts)}
+
+    @classmethod
+    def from_state(cls, state: dict[str, Any]) -> EpochAccumulator:
+        return cls(sums=dict(state["sums"]), counts=dict(state["counts"]))
+
+
+@dataclass
+class Progress:
+    """Counters saved with every checkpoint; ``cycle`` > 0 means mid-epoch."""
+
+    epoch: int = 0  # completed epochs
+    cycle: int = 0  # completed cycles of the epoch in progress
+    env_steps: int = 0
+    wall_s: float = 0.0
+    best_success: float = -1.0
+    rows: list[dict[str, Any]] = field(default_factory=list)
+
+
+class Trainer:
+    """Owns one run: env pool, buffer, normaliser, learner, policy, logs, checkpoints."""
+
+    def __init__(
+        self,
+        config: Config,
+        run_dir: Path,
+        resume_state: dict[str, Any] | None = None,
+        echo: Callable[[str], None] = print,
+    ) -> None:
+        self.spec, self.reward_fn = probe(config.env.env_id)
+        self.config = resolve(config, self.spec.horizon)
+        self.run_dir, self.echo = run_dir, echo
+        self.device = resolve_device(self.config.train.device)
+        cfg, t = self.config, self.config.train
+        if t.threads:
+            torch.set_num_threads(t.threads)
+        torch.set_flush_denormal(True)  # denormals slow the CPU update down measurably
+        seeds = np.random.SeedSequence(t.seed).spawn(len(STREAMS))
+        self.rngs = {name: np.random.default_rng(s) for name, s in zip(STREAMS, seeds, strict=True)}
+        self.learner = Learner(self.spec, cfg.agent, self.device, seed=t.seed)
+        self.normalizer = InputNormalizer(
+            self.spec.obs_dim, self.spec.goal_dim, cfg.agent.clip_obs, cfg.agent.norm_eps, cfg.agent.clip_norm
+        )
+        self.policy = Policy(self.learner.actor, self.normalizer, self.spec, self.device)
+        self.buffer = ReplayBuffer(self.spec, t.buffer_size, t.buffer_overwrite)
+        self.exploration = Exploration(t.noise_eps, t.random_eps, self.spec.max_action)
+        self.progress = Progress()
+        self.accumulator = EpochAccumulator()
+        self.stop_signal: int | None = None
+        self.buffer_file: str | None = None
+        if resume_state is not None:
+            self._load_state(resume_state)
+
+    # ----------------------------------------------------------------- state
+    def state_dict(self, with_buffer_sha: str | None) -> dict[str, Any]:
+        from herkit import __version__
+
+        return {
+            "herkit_version": __version__,
+            "env_id": self.spec.env_id,
+            "config": self.config.to_dict(),
+            "policy": self.policy.state_dict(),
+            "learner": self.learner.state_dict(),
+            "normalizer": self.normalizer.state_dict(),
+            "rngs": {name: rng.bit_generator.state for name, rng in self.rngs.items()},
+            "torch_rng": torch.get_rng_state(),
+            "progress": dataclasses.asdict(self.progress),
+            "accumulator": self.accumulator.state_dict(),
+            "buffer": {"file": self.buffer_file, "sha256": with_buffer_sha, "episodes": len(self.buffer)},
+        }
+
+    def _load_state(self, state: dict[str, Any]) -> None:
+        saved = state["config"]["env"]["env_id"]
+        if saved != self.spec.env_id:
+            raise checkpoint.CheckpointError(f"checkpoint is for {saved}, not {self.spec.env_id}")
+        self.learner.load_state_dict(state["learner"])
+        self.normalizer.load_state_dict(state["normalizer"])
+        for name, rng in self.rngs.items():
+            rng.bit_generator.state = state["rngs"][name]
+        torch.set_rng_state(state["torch_rng"])
+        self.progress = Progress(**state["progress"])
+        self.accumulator = EpochAccumulator.from_state(state["accumulator"])
+        info = state["buffer"]
+        if info["file"]:
+            arrays = checkpoint.load_arrays(self.run_dir / "checkpoints" / info["file"], info["sha256"])
+            self.buffer.load_state_arrays(arrays)
+            self.buffer_file = info["file"]
+        else:
+            self.echo(
+                f"resume: checkpoint has no replay buffer snapshot (--no-save-buffer); the buffer refills from "
+                f"scratch, so this run will not match an uninterrupted one ({info['episodes']} episodes lost)"
+            )
+
+    def save_checkpoint(self, best: bool = False) -> None:
+        """latest.pt (with a buffer snapshot) and, on a new best test success, best.pt."""
+        ckpt_dir = self.run_dir / "checkpoints"
+        sha = None
+        if self.config.train.save_buffer:
+            # Name the snapshot by position; keep the previous one so latest.prev.pt stays resumable.
+            name = f"buffer-e{self.progress.epoch:04d}-c{self.progress.cycle:03d}.npz"
+            sha = checkpoint.save_arrays(ckpt_dir / name, self.buffer.state_arrays())
+            previous, self.buffer_file = self.buffer_file, name
+        else:
+            previous, self.buffer_file = None, None
+        checkpoint.save(ckpt_dir / "latest.pt", self.state_dict(sha))
+        if best:
+            checkpoint.save(ckpt_dir / "best.pt", self.state_dict(None) | {"buffer": {"file": None, "sha256": None,
+                                                                                       "episodes": 0}})
+        self._prune_buffers(ckpt_dir, keep={self.buffer_file, previous})
+
+    @staticmethod
+    def _prune_buffers(ckpt_dir: Path, keep: set[str | None]) -> None:
+        for path in ckpt_dir.glob("buffer-*.npz"):
+            if path.name not in keep:
+                path.unlink(missing_ok=True)
+
+    # ------------------------------------------------------------------ loop
+    @contextmanager
+    def _signals(self) -> Iterator[None]:
+        """SIGINT / SIGTERM set a flag; the loop checkpoints at the next cycle boundary.
+
+        A second Ctrl-C stops at once (KeyboardInterrupt), leaving the last checkpoint.
+        """
+
+        def handler(signum: int, frame: Any) -> None:
+            if self.stop_signal is not None and signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            self.stop_signal = signum
+            self.echo(f"\n{signal.Signals(signum).name}: finishing this cycle, then writing a checkpoint ...")
+
+        old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+
+    def _sample(self, n: int) -> Transitions:
+        h = self.config.her
+        return self.buffer.sample(n, h.replay_strategy, h.replay_prob or 0.0, self.reward_fn, self.rngs["sample"])
+
+    def _tensor_batch(self, tr: Transitions) -> TensorBatch:
+        def put(x: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(x, np.float32)).to(self.device, non_blocking=True)
+
+        return TensorBatch(
+            inputs=put(self.normalizer(tr.obs, tr.goal)),
+            next_inputs=put(self.normalizer(tr.next_obs, tr.goal)),
+            action=put(tr.action),
+            reward=put(tr.reward),
+        )
+
+    def _update_normalizer(self, episodes: dict[str, np.ndarray]) -> None:
+        # Baselines: stats come from HER-sampled transitions of the new episodes, so the
+        # goal statistics include relabelled goals.
+        n = episodes["action"].shape[0]
+        h = self.config.her
+        tr = sample_transitions(
+            episodes, n, n * self.spec.horizon, h.replay_strategy, h.replay_prob or 0.0, self.reward_fn,
+            self.rngs["sample"],
+        )
+        self.normalizer.update(tr.obs, tr.goal)
+
+    def _cycle(self, pool: EnvPool) -> None:
+        t = self.config.train
+        seeds = self.rngs["env"].integers(0, 2**31 - 1, size=pool.n_envs)
+        batch = run_episodes(pool, self.spec, self.policy.act, seeds, self.exploration, self.rngs["explore"])
+        self.buffer.store(batch.episodes, self.rngs["sample"])
+        self._update_normalizer(batch.episodes)
+        self.progress.env_steps += pool.n_envs * self.spec.horizon
+        self.accumulator.add({"train/success_rate": float(batch.success.mean())})
+        for _ in range(t.batches_per_cycle):
+            metrics = self.learner.update(self._tensor_batch(self._sample(self.config.total_batch_size)))
+            self.accumulator.add(metrics)
+        if self.config.agent.target_update == "cycle":
+            self.learner.update_targets()
+        losses = {k: self.accumulator.mean(k) for k in ("loss/critic", "loss/actor") if k in self.accumulator.counts}
+        bad = {k: v for k, v in losses.items() if not np.isfinite(v)}
+        if bad:
+            raise TrainingError(
+                f"non-finite {', '.join(f'{k}={v}' for k, v in bad.items())} at epoch {self.progress.epoch + 1}, "
+                f"cycle {self.progress.cycle + 1}; stopped, last good checkpoint kept in {self.run_dir / 'checkpoints'}"
+            )
+
+    def _test(self, pool: EnvPool) -> tuple[float, float]:
+        n = self.config.train.workers * self.config.train.test_rollouts
+        if n == 0:
+            return float("nan"), float("nan")
+        result = run_many(pool, self.spec, self.policy.act, n, self.rngs["test"])
+        return float(result.success.mean()), float(result.returns.mean())
+
+    def _finish_epoch(self, pool: EnvPool, epoch_start: float) -> dict[str, Any]:
+        test_success, test_return = self._test(pool)
+        self.progress.epoch += 1
+        self.progress.cycle = 0
+        epoch_s = time.perf_counter() - epoch_start
+        self.progress.wall_s += epoch_s
+        acc = self.accumulator
+        row = {
+            "epoch": self.progress.epoch,
+            "env_steps": self.progress.env_steps,
+            "updates": self.learner.updates,
+            "wall_s": round(self.progress.wall_s, 3),
+            "epoch_s": round(epoch_s, 3),
+            "test/success_rate": test_success,
+            "test/mean_return": test_return,
+            "train/success_rate": acc.mean("train/success_rate"),
+            "loss/critic": acc.mean("loss/critic"),
+            "loss/actor": acc.mean("loss/actor"),
+            "q/mean": acc.mean("q/mean"),
+            "buffer/episodes": len(self.buffer),
+        }
+        self.accumulator = EpochAccumulator()
+        self.progress.rows.append(row)
+        best = test_success > self.progress.best_success
+        if best:
+            self.progress.best_success = test_success
+        self.save_checkpoint(best=best)
+        write_progress(self.run_dir / "progress.csv", self.progress.rows)
+        return row
+
+    def write_run_files(self, argv: list[str] | None = None) -> None:
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        meta = {
+            "config": self.config.to_dict(),
+            "env_spec": dataclasses.asdict(self.spec),
+            "versions": versions(),
+            "git_commit": git_commit(),
+            "argv": argv or sys.argv,
+            "device": str(self.device),
+            "torch_threads": torch.get_num_threads(),
+        }
+        checkpoint.atomic_write_text(self.run_dir / "config.json", json.dumps(meta, indent=2))
+        checkpoint.atomic_write_text(self.run_dir / "config.toml", describe(self.config) + "\n")
+
+    def run(self) -> list[dict[str, Any]]:
+        """Train to ``epochs``; returns the progress rows. Raises Interrupted / TrainingError."""
+        t = self.config.train
+        if self.progress.rows:
+            write_progress(self.run_dir / "progress.csv", self.progress.rows)  # drop rows past the checkpoint
+        tb = TensorBoard(self.run_dir / "tb", purge_step=self.progress.epoch + 1 if self.progress.epoch else None)
+        n_envs = t.workers * t.rollouts_per_worker
+        try:
+            with self._signals(), EnvPool(self.spec.env_id, n_envs, processes=t.workers if t.workers > 1 else 0) as pool:
+                while self.progress.epoch < t.epochs:
+                    epoch_start = time.perf_counter()
+                    bar = tqdm(
+                        total=t.cycles, initial=self.progress.cycle, desc=f"epoch {self.progress.epoch + 1}/{t.epochs}",
+                        unit="cycle", leave=False, disable=None, file=sys.stderr,
+                    )
+                    while self.progress.cycle < (t.cycles or 0):
+                        self._cycle(pool)
+                        self.progress.cycle += 1
+                        bar.update(1)
+                        if self.stop_signal is not None:
+                            bar.close()
+                            self.progress.wall_s += time.perf_counter() - epoch_start
+                            self.save_checkpoint()
+                            raise Interrupted(self.stop_signal)
+                    bar.close()
+                    row = self._finish_epoch(pool, epoch_start)
+                    tb.log(row)
+                    self.echo(summary_line(row, t.epochs))
+                    if self.stop_signal is not None:
+                        raise Interrupted(self.stop_signal)
+        finally:
+            tb.close()
+        return self.progress.rows
+
+
+def load_resume_state(run_dir: Path) -> tuple[Config, dict[str, Any]]:
+    """The config and state to resume ``run_dir`` from its latest good checkpoint."""
+    path = run_dir / "checkpoints" / "latest.pt"
+    if not run_dir.is_dir():
+        raise checkpoint.CheckpointError(f"no run directory at {run_dir}")
+    state = checkpoint.load(path)
+    return from_dict(state["config"]), state
+
+
+def policy_from_checkpoint(state: dict[str, Any], device: str = "cpu") -> Policy:
+    return Policy.from_state_dict(state["policy"], device)
