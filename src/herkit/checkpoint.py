@@ -15,6 +15,7 @@ import hashlib
 import json
 import os
 import pickle
+import re
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -146,11 +147,16 @@ def _torch_load(path: Path) -> dict[str, Any]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except pickle.UnpicklingError as exc:
-        first = str(exc).splitlines()[0] if str(exc) else ""
-        raise CheckpointError(
-            f"refusing to load {path}: it holds objects other than tensors and plain data, which could run code "
-            f"({first[:160]})"
-        ) from None
+        text = str(exc)
+        detail = re.search(r"WeightsUnpickler error:\s*(.+)", text)
+        reason = detail.group(1).strip() if detail else text.splitlines()[0] if text else ""
+        if "Unsupported global" in text:
+            name = re.search(r"GLOBAL (\S+)", text)
+            raise CheckpointError(
+                f"refusing to load {path}: it asks to call {name.group(1) if name else 'an unknown object'}, "
+                "which could run code; herkit checkpoints hold only tensors and plain data"
+            ) from None
+        raise CheckpointError(f"{path} is not a readable checkpoint ({reason[:120]})") from None
     except Exception as exc:  # truncated zip, bad magic, ...
         raise CheckpointError(f"{path} is not a readable checkpoint: {type(exc).__name__}: {exc}".splitlines()[0]) from None
     if not isinstance(state, dict) or "format_version" not in state:

@@ -40,9 +40,9 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
                 group.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction,
                                    default=argparse.SUPPRESS, help=help_text)
             else:
-                choices = f.metadata.get("choices")
+                # Values are checked by config.validate, so every mistake reads the same way.
                 group.add_argument(flag, dest=f.name, default=argparse.SUPPRESS, metavar=f.name.upper(),
-                                   choices=choices, help=help_text)
+                                   help=help_text)
 
 
 def build_parser() -> argparse.ArgumentParser:

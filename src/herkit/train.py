@@ -282,7 +282,7 @@ class Trainer:
         self.buffer.store(batch.episodes, self.rngs["sample"])
         self._update_normalizer(batch.episodes)
         self.progress.env_steps += pool.n_envs * self.spec.horizon
-        self.accumulator.add({"train/success_rate": float(batch.success.mean())})
+        self.accumulator.add({"train/success_rate": float(batch.success.mean(dtype=np.float64))})
         for _ in range(t.batches_per_cycle):
             metrics = self.learner.update(self._tensor_batch(self._sample(self.config.total_batch_size)))
             self.accumulator.add(metrics)
@@ -301,7 +301,7 @@ class Trainer:
         if n == 0:
             return float("nan"), float("nan")
         result = run_many(pool, self.spec, self.policy.act, n, self.rngs["test"])
-        return float(result.success.mean()), float(result.returns.mean())
+        return float(result.success.mean(dtype=np.float64)), float(result.returns.mean(dtype=np.float64))
 
     def _finish_epoch(self, pool: EnvPool, epoch_start: float) -> dict[str, Any]:
         test_success, test_return = self._test(pool)

@@ -1,0 +1,5 @@
+import sys
+
+from herkit.cli import main
+
+sys.exit(main())

@@ -1,0 +1,164 @@
+"""The CLI as a user meets it: errors, determinism, signals, resume, eval."""
+
+import csv
+import json
+import signal
+import subprocess
+import time
+
+import pytest
+
+from herkit import load_policy
+from herkit.cli import main
+from tests.conftest import QUICK, herkit_cmd, run_herkit
+
+TIMING = {"wall_s", "epoch_s"}
+
+
+def rows(run_dir):
+    with open(run_dir / "progress.csv") as f:
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
+
+
+def error_of(capsys, *argv):
+    code = main(list(argv))
+    err = capsys.readouterr().err.strip()
+    return code, err
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--env", "FetchReach-v9"], "unknown env id 'FetchReach-v9'"),
+        (["--env", "Pendulum-v1"], "Pendulum-v1 is not a goal env"),
+        (["--batch-size", "0"], "batch_size must be > 0"),
+        (["--epochs", "-3"], "epochs must be >= 0"),
+        (["--replay-prob", "1.5"], r"replay_prob must be in [0, 1]"),
+        (["--algo", "sac"], "algo must be one of ddpg, td3"),
+        (["--config", "missing.toml"], "config file not found"),
+        (["--device", "cuda"], "no CUDA device"),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2(capsys, tmp_path, argv, message):
+    code, err = error_of(capsys, "train", *argv, "--out", str(tmp_path / "run"))
+    assert code == 2
+    assert err.startswith("herkit: error: ") and message in err and "\n" not in err
+    assert not (tmp_path / "run" / "checkpoints").exists()  # rejected before any work
+
+
+def test_unknown_env_lists_fetch_ids(capsys):
+    _, err = error_of(capsys, "train", "--env", "Nope-v0")
+    assert all(e in err for e in ("FetchReach-v4", "FetchPush-v4", "FetchSlide-v4", "FetchPickAndPlace-v4"))
+
+
+def test_eval_of_missing_or_corrupt_path(capsys, tmp_path):
+    code, err = error_of(capsys, "eval", str(tmp_path / "nothing"))
+    assert code == 2 and "no run directory or checkpoint" in err
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    code, err = error_of(capsys, "eval", str(bad))
+    assert code == 2 and "not a readable checkpoint" in err
+
+
+def test_print_config_explains_every_field(capsys):
+    assert main(["train", "--print-config", "--algo", "ddpg", "--env", "FetchPush-v4"]) == 0
+    out = capsys.readouterr().out
+    assert 'algo = "ddpg"' in out and "cycles = 50" in out and "n_critics = 1" in out
+    assert all("#" in line for line in out.splitlines() if " = " in line)
+
+
+def test_same_seed_same_progress(tmp_path):
+    for name in ("a", "b"):
+        r = run_herkit("train", *QUICK, "--epochs", "2", "--seed", "4", "--out", str(tmp_path / name))
+        assert r.returncode == 0, r.stderr
+    assert rows(tmp_path / "a") == rows(tmp_path / "b")
+    assert len(rows(tmp_path / "a")) == 2
+
+
+def test_run_directory_contents(tmp_path):
+    run = tmp_path / "run"
+    r = run_herkit("train", *QUICK, "--epochs", "1", "--out", str(run))
+    assert r.returncode == 0, r.stderr
+    assert f"run directory: {run}" in r.stdout and "epoch 1/1" in r.stdout
+    meta = json.loads((run / "config.json").read_text())
+    assert meta["config"]["train"]["cycles"] == 2
+    assert {"herkit", "torch", "gymnasium", "gymnasium-robotics", "mujoco"} <= set(meta["versions"])
+    assert "git_commit" in meta
+    header = (run / "progress.csv").read_text().splitlines()[0].split(",")
+    for col in ("epoch", "env_steps", "updates", "wall_s", "test/success_rate", "test/mean_return",
+                "train/success_rate", "loss/critic", "loss/actor", "q/mean"):
+        assert col in header
+    assert list((run / "tb").glob("events.out.tfevents.*"))
+    for which in ("latest", "best"):
+        assert load_policy(run, which=which).env_id == "FetchReach-v4"
+    ev = run_herkit("eval", str(run), "--episodes", "4", "--json")
+    result = json.loads(ev.stdout)
+    assert result["episodes"] == 4 and result["env_id"] == "FetchReach-v4" and 0 <= result["success_rate"] <= 1
+    assert result["ci95_low"] <= result["success_rate"] <= result["ci95_high"]
+
+
+def start(*args):
+    return subprocess.Popen(herkit_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={"PYTHONUNBUFFERED": "1", **__import__("os").environ})
+
+
+def wait_for_line(proc, text, timeout=120):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if text in line:
+            return
+        if not line and proc.poll() is not None:
+            raise AssertionError(f"process ended before {text!r}: {proc.stderr.read()}")
+    raise AssertionError(f"no {text!r} within {timeout} s")
+
+
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_signal_writes_checkpoint_and_resumes_exactly(tmp_path, sig, code):
+    reference = tmp_path / "ref"
+    assert run_herkit("train", *QUICK, "--epochs", "3", "--out", str(reference)).returncode == 0
+    run = tmp_path / "run"
+    proc = start("train", *QUICK, "--epochs", "3", "--out", str(run))
+    wait_for_line(proc, "epoch 1/3")
+    time.sleep(0.3)
+    proc.send_signal(sig)
+    assert proc.wait(timeout=60) == code
+    assert "checkpoint written" in proc.stderr.read()
+    assert load_policy(run, which="latest").env_id == "FetchReach-v4"
+    r = run_herkit("train", "--resume", str(run))
+    assert r.returncode == 0, r.stderr
+    assert rows(run) == rows(reference)
+
+
+def test_sigkill_mid_epoch_then_resume_matches_uninterrupted(tmp_path):
+    reference = tmp_path / "ref"
+    assert run_herkit("train", *QUICK, "--epochs", "4", "--out", str(reference)).returncode == 0
+    run = tmp_path / "run"
+    proc = start("train", *QUICK, "--epochs", "4", "--out", str(run))
+    wait_for_line(proc, "epoch 2/4")
+    time.sleep(0.2)
+    proc.kill()
+    proc.wait(timeout=30)
+    assert len(rows(run)) in (2, 3)
+    r = run_herkit("train", "--resume", str(run))
+    assert r.returncode == 0, r.stderr
+    assert rows(run) == rows(reference)
+    events = list((run / "tb").glob("events.out.tfevents.*"))
+    assert len(events) >= 2  # a second writer after resume, which purges the replayed epochs
+
+
+def test_resume_refuses_changes_to_the_recipe(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert run_herkit("train", *QUICK, "--epochs", "1", "--out", str(run)).returncode == 0
+    code, err = error_of(capsys, "train", "--resume", str(run), "--batch-size", "64")
+    assert code == 2 and "--resume cannot change batch_size" in err
+    code, err = error_of(capsys, "train", *QUICK, "--out", str(run))
+    assert code == 2 and "already holds a run" in err
+
+
+def test_nan_loss_stops_with_message_and_keeps_checkpoint(tmp_path):
+    run = tmp_path / "run"
+    r = run_herkit("train", *QUICK, "--epochs", "30", "--critic-lr", "1e30", "--actor-lr", "1e30", "--out", str(run))
+    assert r.returncode == 1
+    assert "herkit: error: non-finite loss/" in r.stderr and "at epoch" in r.stderr
+    assert "Traceback" not in r.stderr

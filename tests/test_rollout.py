@@ -1,0 +1,99 @@
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from herkit.envs import EnvError, env_spec, make_env, probe
+from herkit.replay import ReplayBuffer
+from herkit.rollout import EnvPool, Exploration, WorkerError, run_episodes
+
+
+def random_act(spec, seed=0):
+    rng = np.random.default_rng(seed)
+    return lambda obs, goal: rng.uniform(-1, 1, (obs.shape[0], spec.action_dim)).astype(np.float32)
+
+
+def test_episode_arrays_follow_the_time_convention():
+    spec, _ = probe("FetchReach-v4")
+    env = make_env("FetchReach-v4")
+    with EnvPool("FetchReach-v4", 2) as pool:
+        batch = run_episodes(pool, spec, random_act(spec), seeds=[11, 12])
+    ep = batch.episodes
+    assert ep["obs"].shape == (2, 51, 10) and ep["achieved_goal"].shape == (2, 51, 3)
+    assert ep["desired_goal"].shape == (2, 50, 3) and ep["action"].shape == (2, 50, 4)
+    # replay episode 0 in a fresh env: obs[t + 1] is what step(action[t]) returned
+    obs, _ = env.reset(seed=11)
+    assert np.allclose(obs["observation"], ep["obs"][0, 0])
+    for t in range(50):
+        obs, reward, *_ = env.step(ep["action"][0, t])
+        assert np.allclose(obs["observation"], ep["obs"][0, t + 1], atol=1e-6)
+        assert np.allclose(obs["achieved_goal"], ep["achieved_goal"][0, t + 1], atol=1e-6)
+    returns = env.unwrapped.compute_reward(ep["achieved_goal"][0, 1:], ep["desired_goal"][0], None).sum()
+    assert batch.returns[0] == pytest.approx(returns)
+
+
+def test_stored_rewards_equal_compute_reward():
+    """The GoalEnv invariant for every stored transition, with and without relabelling."""
+    spec, reward_fn = probe("FetchReach-v4")
+    env = make_env("FetchReach-v4")
+    with EnvPool("FetchReach-v4", 3) as pool:
+        batch = run_episodes(pool, spec, random_act(spec), [1, 2, 3], Exploration(0.2, 0.3, 1.0),
+                             np.random.default_rng(0))
+    buf = ReplayBuffer(spec, 10_000)
+    buf.store(batch.episodes, np.random.default_rng(0))
+    for prob in (0.0, 0.8):
+        tr = buf.sample(2000, "future", prob, reward_fn, np.random.default_rng(1))
+        expected = env.unwrapped.compute_reward(tr.achieved_goal_next, tr.goal, None)
+        assert np.array_equal(tr.reward, expected.astype(np.float32))
+    assert (tr.reward == 0).any()  # relabelling produced successes to learn from
+
+
+def test_exploration_noise_and_random_actions():
+    explore = Exploration(noise_eps=0.2, random_eps=0.3, max_action=1.0)
+    rng = np.random.default_rng(0)
+    out = explore(np.zeros((20000, 4), np.float32), rng)
+    assert out.min() >= -1 and out.max() <= 1
+    uniform = (np.abs(out) > 0.8).any(axis=1)  # Gaussian 0.2 noise almost never exceeds 0.8 on any of 4 dims
+    assert 0.3 * (1 - 0.8**4) * 0.9 < uniform.mean() < 0.3 * (1 - 0.8**4) * 1.1 + 0.01
+    none = Exploration(0.0, 0.0, 1.0)(np.full((5, 4), 0.5, np.float32), rng)
+    assert np.array_equal(none, np.full((5, 4), 0.5))
+
+
+def test_process_pool_matches_local_pool():
+    spec, _ = probe("FetchReach-v4")
+    act = lambda o, g: np.tile(np.array([[0.5, -0.2, 0.1, 0.0]], np.float32), (o.shape[0], 1))  # noqa: E731
+    with EnvPool("FetchReach-v4", 4) as local, EnvPool("FetchReach-v4", 4, processes=2) as procs:
+        a = run_episodes(local, spec, act, [5, 6, 7, 8])
+        b = run_episodes(procs, spec, act, [5, 6, 7, 8])
+    for key in a.episodes:
+        assert np.array_equal(a.episodes[key], b.episodes[key])
+    assert np.array_equal(a.success, b.success)
+
+
+def test_killed_worker_is_named_quickly():
+    spec, _ = probe("FetchReach-v4")
+    pool = EnvPool("FetchReach-v4", 4, processes=2)
+    try:
+        pool.reset([1, 2, 3, 4])
+        os.kill(pool.procs[1].pid, signal.SIGKILL)
+        start = time.monotonic()
+        with pytest.raises(WorkerError, match=r"rollout worker 1 \(pid \d+\) died \(killed by signal SIGKILL\)"):
+            pool.step(np.zeros((4, 4), np.float32))
+        assert time.monotonic() - start < 5
+    finally:
+        pool.close()
+
+
+def test_unknown_and_non_goal_envs():
+    with pytest.raises(EnvError, match="unknown env id 'FetchReach-v9'.*FetchPush-v4"):
+        make_env("FetchReach-v9")
+    with pytest.raises(EnvError, match="Pendulum-v1 is not a goal env"):
+        make_env("Pendulum-v1")
+
+
+def test_env_spec_of_fetch_tasks():
+    assert env_spec(make_env("FetchPush-v4")) == probe("FetchPush-v4")[0]
+    spec = probe("FetchPush-v4")[0]
+    assert (spec.obs_dim, spec.goal_dim, spec.action_dim, spec.horizon, spec.max_action) == (25, 3, 4, 50, 1.0)
