@@ -24,8 +24,22 @@ def run_herkit(*args: str, timeout: float = 600, **kwargs) -> subprocess.Complet
 
 
 # A tiny FetchReach config for fast CLI tests: a few cycles, small nets, small buffer.
-QUICK = ("--env", "FetchReach-v4", "--cycles", "2", "--batches-per-cycle", "5", "--test-rollouts", "2",
-         "--hidden-size", "32", "--buffer-size", "5000", "--device", "cpu")
+QUICK = (
+    "--env",
+    "FetchReach-v4",
+    "--cycles",
+    "2",
+    "--batches-per-cycle",
+    "5",
+    "--test-rollouts",
+    "2",
+    "--hidden-size",
+    "32",
+    "--buffer-size",
+    "5000",
+    "--device",
+    "cpu",
+)
 
 
 @pytest.fixture

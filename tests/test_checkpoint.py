@@ -25,9 +25,11 @@ def make_policy(seed=0):
 
 def obs_batch(n=8, seed=1):
     rng = np.random.default_rng(seed)
-    return {"observation": rng.normal(size=(n, 10)).astype(np.float32),
-            "achieved_goal": rng.normal(size=(n, 3)).astype(np.float32),
-            "desired_goal": rng.normal(size=(n, 3)).astype(np.float32)}
+    return {
+        "observation": rng.normal(size=(n, 10)).astype(np.float32),
+        "achieved_goal": rng.normal(size=(n, 3)).astype(np.float32),
+        "desired_goal": rng.normal(size=(n, 3)).astype(np.float32),
+    }
 
 
 def test_round_trip_gives_identical_actions(tmp_path):

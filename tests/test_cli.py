@@ -85,8 +85,18 @@ def test_run_directory_contents(tmp_path):
     assert {"herkit", "torch", "gymnasium", "gymnasium-robotics", "mujoco"} <= set(meta["versions"])
     assert "git_commit" in meta
     header = (run / "progress.csv").read_text().splitlines()[0].split(",")
-    for col in ("epoch", "env_steps", "updates", "wall_s", "test/success_rate", "test/mean_return",
-                "train/success_rate", "loss/critic", "loss/actor", "q/mean"):
+    for col in (
+        "epoch",
+        "env_steps",
+        "updates",
+        "wall_s",
+        "test/success_rate",
+        "test/mean_return",
+        "train/success_rate",
+        "loss/critic",
+        "loss/actor",
+        "q/mean",
+    ):
         assert col in header
     assert list((run / "tb").glob("events.out.tfevents.*"))
     for which in ("latest", "best"):
@@ -98,8 +108,13 @@ def test_run_directory_contents(tmp_path):
 
 
 def start(*args):
-    return subprocess.Popen(herkit_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={"PYTHONUNBUFFERED": "1", **__import__("os").environ})
+    return subprocess.Popen(
+        herkit_cmd(*args),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={"PYTHONUNBUFFERED": "1", **__import__("os").environ},
+    )
 
 
 def wait_for_line(proc, text, timeout=120):

@@ -11,7 +11,12 @@ def test_defaults_are_the_paper_recipe():
     assert (c.agent.polyak, c.agent.action_l2, c.agent.clip_obs, c.agent.clip_norm) == (0.95, 1.0, 200.0, 5.0)
     assert c.agent.gamma == pytest.approx(0.98)
     assert (c.train.batch_size, c.train.buffer_size, c.train.rollouts_per_worker) == (256, 10**6, 2)
-    assert (c.train.batches_per_cycle, c.train.test_rollouts, c.train.random_eps, c.train.noise_eps) == (40, 10, 0.3, 0.2)
+    assert (c.train.batches_per_cycle, c.train.test_rollouts, c.train.random_eps, c.train.noise_eps) == (
+        40,
+        10,
+        0.3,
+        0.2,
+    )
     assert c.her.replay_strategy == "future" and c.her.replay_prob == pytest.approx(0.8)
     assert c.train.cycles == 10  # FetchReach
     assert resolve(make_config({"env_id": "FetchPush-v4"}), 50).train.cycles == 50

@@ -63,8 +63,12 @@ def make_learner(algo, **kw):
 
 def batch(n=32, seed=0):
     g = torch.Generator().manual_seed(seed)
-    return TensorBatch(torch.randn(n, 5, generator=g), torch.randn(n, 5, generator=g),
-                       torch.rand(n, 2, generator=g) * 2 - 1, -torch.randint(0, 2, (n,), generator=g).float())
+    return TensorBatch(
+        torch.randn(n, 5, generator=g),
+        torch.randn(n, 5, generator=g),
+        torch.rand(n, 2, generator=g) * 2 - 1,
+        -torch.randint(0, 2, (n,), generator=g).float(),
+    )
 
 
 def test_td3_learner_updates_actor_every_second_step_ddpg_every_step():

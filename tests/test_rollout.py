@@ -39,8 +39,9 @@ def test_stored_rewards_equal_compute_reward():
     spec, reward_fn = probe("FetchReach-v4")
     env = make_env("FetchReach-v4")
     with EnvPool("FetchReach-v4", 3) as pool:
-        batch = run_episodes(pool, spec, random_act(spec), [1, 2, 3], Exploration(0.2, 0.3, 1.0),
-                             np.random.default_rng(0))
+        batch = run_episodes(
+            pool, spec, random_act(spec), [1, 2, 3], Exploration(0.2, 0.3, 1.0), np.random.default_rng(0)
+        )
     buf = ReplayBuffer(spec, 10_000)
     buf.store(batch.episodes, np.random.default_rng(0))
     for prob in (0.0, 0.8):

@@ -22,7 +22,7 @@ def resolve_checkpoint(path: str | Path, which: str = "best") -> Path:
     return path
 
 
-def load_policy(path: str | Path, which: str = "best", device: str = "cpu") -> "Policy":
+def load_policy(path: str | Path, which: str = "best", device: str = "cpu") -> Policy:
     """Load the deterministic Policy of a run directory (``best`` or ``latest``) or a checkpoint file."""
     from herkit import checkpoint
     from herkit.policy import Policy

@@ -43,7 +43,7 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> str:
+def atomic_write(path: Path, write: Callable[[IO[bytes]], object]) -> str:
     """Write via ``write(file)`` to a temp file, fsync, rename over ``path``; return its sha256.
 
     On any error (a full disk included) the temp file is removed and ``path`` is untouched.
@@ -119,8 +119,13 @@ def save(path: Path, state: dict[str, Any]) -> None:
         tmp.unlink(missing_ok=True)
         raise
     _fsync_dir(path.parent)
-    _record(path.parent, path.name, digest, rotated_from=path.name if rotated else None,
-            epoch=state.get("progress", {}).get("epoch"))
+    _record(
+        path.parent,
+        path.name,
+        digest,
+        rotated_from=path.name if rotated else None,
+        epoch=state.get("progress", {}).get("epoch"),
+    )
 
 
 def save_arrays(path: Path, arrays: dict[str, np.ndarray]) -> str:
@@ -158,7 +163,9 @@ def _torch_load(path: Path) -> dict[str, Any]:
             ) from None
         raise CheckpointError(f"{path} is not a readable checkpoint ({reason[:120]})") from None
     except Exception as exc:  # truncated zip, bad magic, ...
-        raise CheckpointError(f"{path} is not a readable checkpoint: {type(exc).__name__}: {exc}".splitlines()[0]) from None
+        raise CheckpointError(
+            f"{path} is not a readable checkpoint: {type(exc).__name__}: {exc}".splitlines()[0]
+        ) from None
     if not isinstance(state, dict) or "format_version" not in state:
         raise CheckpointError(f"{path} is not a herkit checkpoint (no format_version)")
     version = state["format_version"]

@@ -25,8 +25,9 @@ class UsageError(Exception):
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
-    from herkit.config import SECTIONS, Config
     import dataclasses
+
+    from herkit.config import SECTIONS, Config
 
     defaults = Config()
     for section, cls in SECTIONS.items():
@@ -37,12 +38,12 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
             shown = "env/algo dependent" if default is None else default
             help_text = f"{f.metadata['help']} [default: {shown}]"
             if isinstance(default, bool):
-                group.add_argument(flag, dest=f.name, action=argparse.BooleanOptionalAction,
-                                   default=argparse.SUPPRESS, help=help_text)
+                group.add_argument(
+                    flag, dest=f.name, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS, help=help_text
+                )
             else:
                 # Values are checked by config.validate, so every mistake reads the same way.
-                group.add_argument(flag, dest=f.name, default=argparse.SUPPRESS, metavar=f.name.upper(),
-                                   help=help_text)
+                group.add_argument(flag, dest=f.name, default=argparse.SUPPRESS, metavar=f.name.upper(), help=help_text)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -63,20 +64,31 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     train.add_argument("--config", metavar="FILE", help="TOML or YAML file of settings (flat or by section)")
-    train.add_argument("--print-config", action="store_true",
-                       help="print the resolved config with a one-line explanation per field, then exit")
-    train.add_argument("--resume", metavar="RUN_DIR",
-                       help="continue an interrupted or killed run from its last checkpoint")
+    train.add_argument(
+        "--print-config",
+        action="store_true",
+        help="print the resolved config with a one-line explanation per field, then exit",
+    )
+    train.add_argument(
+        "--resume", metavar="RUN_DIR", help="continue an interrupted or killed run from its last checkpoint"
+    )
     _add_config_flags(train)
 
-    ev = sub.add_parser("eval", help="evaluate a trained policy on fresh seeds",
-                        description="Run deterministic episodes of a run's policy and print the success rate "
-                                    "with a 95%% (Wilson) confidence interval.")
+    ev = sub.add_parser(
+        "eval",
+        help="evaluate a trained policy on fresh seeds",
+        description="Run deterministic episodes of a run's policy and print the success rate "
+        "with a 95%% (Wilson) confidence interval.",
+    )
     ev.add_argument("path", help="run directory or checkpoint file")
     ev.add_argument("--episodes", type=int, default=50, help="episodes to run (default 50)")
     ev.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (default 0)")
-    ev.add_argument("--checkpoint", choices=("best", "latest"), default="best",
-                    help="which checkpoint of a run directory (default best)")
+    ev.add_argument(
+        "--checkpoint",
+        choices=("best", "latest"),
+        default="best",
+        help="which checkpoint of a run directory (default best)",
+    )
     ev.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     return parser
 
@@ -99,7 +111,9 @@ def cmd_train(args: argparse.Namespace) -> int:
             raise UsageError("--resume takes the run's saved config; do not pass --config")
         fixed = sorted(set(overrides) - RESUMABLE_OVERRIDES)
         if fixed:
-            raise UsageError(f"--resume cannot change {', '.join(fixed)} (only {', '.join(sorted(RESUMABLE_OVERRIDES))})")
+            raise UsageError(
+                f"--resume cannot change {', '.join(fixed)} (only {', '.join(sorted(RESUMABLE_OVERRIDES))})"
+            )
         run_dir = Path(args.resume)
         saved, state = load_resume_state(run_dir)
         config = make_config({**_flat(saved), **overrides})
@@ -127,13 +141,18 @@ def cmd_train(args: argparse.Namespace) -> int:
     try:
         rows = trainer.run()
     except Interrupted as stop:
-        print(f"stopped by {stop}; checkpoint written to {run_dir / 'checkpoints' / 'latest.pt'}; "
-              f"continue with: herkit train --resume {run_dir}", file=sys.stderr)
+        print(
+            f"stopped by {stop}; checkpoint written to {run_dir / 'checkpoints' / 'latest.pt'}; "
+            f"continue with: herkit train --resume {run_dir}",
+            file=sys.stderr,
+        )
         return EXIT_SIGTERM if stop.signum == 15 else EXIT_SIGINT
     if rows:
         best = max(rows, key=lambda r: r["test/success_rate"])
-        print(f"done: final test success {rows[-1]['test/success_rate']:.3f}, best {best['test/success_rate']:.3f} "
-              f"(epoch {best['epoch']}), {rows[-1]['wall_s']:.0f} s; run written to {run_dir}")
+        print(
+            f"done: final test success {rows[-1]['test/success_rate']:.3f}, best {best['test/success_rate']:.3f} "
+            f"(epoch {best['epoch']}), {rows[-1]['wall_s']:.0f} s; run written to {run_dir}"
+        )
     return 0
 
 

@@ -39,12 +39,16 @@ def _f(default: Any, help: str, flag: str | None = None, choices: tuple[str, ...
 
 @dataclass(frozen=True)
 class EnvConfig:
-    env_id: str = _f("FetchReach-v4", "Gymnasium goal-env id (Fetch v4 tasks or any env with the goal-env API)", flag="env")
+    env_id: str = _f(
+        "FetchReach-v4", "Gymnasium goal-env id (Fetch v4 tasks or any env with the goal-env API)", flag="env"
+    )
 
 
 @dataclass(frozen=True)
 class HerConfig:
-    replay_strategy: str = _f("future", "HER goal relabelling: future | final | episode | none", choices=REPLAY_STRATEGIES)
+    replay_strategy: str = _f(
+        "future", "HER goal relabelling: future | final | episode | none", choices=REPLAY_STRATEGIES
+    )
     replay_k: float = _f(4.0, "relabelled-to-real ratio k; replay probability = 1 - 1/(1+k); 0 switches HER off")
     replay_prob: float | None = _f(None, "probability a sampled transition is relabelled (default: from replay_k)")
 
@@ -72,7 +76,9 @@ class AgentConfig:
         "when target nets move: cycle (Baselines: once after each cycle's batches) | actor_step (TD3 paper)",
         choices=TARGET_UPDATES,
     )
-    precision: str = _f("fp32", "learner matmul precision: fp32 | bf16 (autocast; fp32 weights, losses)", choices=PRECISIONS)
+    precision: str = _f(
+        "fp32", "learner matmul precision: fp32 | bf16 (autocast; fp32 weights, losses)", choices=PRECISIONS
+    )
 
 
 @dataclass(frozen=True)

@@ -98,9 +98,9 @@ def env_spec(env: gym.Env[Any, Any]) -> EnvSpec:
         raise EnvError(f"{env.spec.id}: herkit needs a symmetric action box with one bound, got {action_space}")
     return EnvSpec(
         env_id=env.spec.id,
-        obs_dim=int(np.prod(space["observation"].shape)),
-        goal_dim=int(np.prod(space["desired_goal"].shape)),
-        action_dim=int(np.prod(action_space.shape)),
+        obs_dim=int(np.prod(space["observation"].shape or (0,))),
+        goal_dim=int(np.prod(space["desired_goal"].shape or (0,))),
+        action_dim=int(np.prod(action_space.shape or (0,))),
         max_action=float(high.flat[0]),
         horizon=int(env.spec.max_episode_steps or 0),
     )
@@ -108,7 +108,7 @@ def env_spec(env: gym.Env[Any, Any]) -> EnvSpec:
 
 def reward_function(env: gym.Env[Any, Any]) -> RewardFn:
     """The env's vectorised reward, to hand to the HER sampler (the buffer never holds an env)."""
-    return env.unwrapped.compute_reward  # type: ignore[no-any-return]
+    return env.unwrapped.compute_reward  # type: ignore[attr-defined,no-any-return]
 
 
 def probe(env_id: str) -> tuple[EnvSpec, RewardFn]:

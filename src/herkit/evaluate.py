@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from herkit.envs import make_env, env_spec
+from herkit.envs import env_spec, make_env
 from herkit.policy import Policy
 from herkit.rollout import EnvPool, run_many
 
@@ -61,6 +61,12 @@ def evaluate(policy: Policy, episodes: int, seed: int = 0, n_envs: int = 10) -> 
     k = int(result.success.sum())
     low, high = wilson_interval(k, episodes)
     return EvalResult(
-        env_id=policy.env_id, episodes=episodes, successes=k, success_rate=k / episodes, ci95_low=low,
-        ci95_high=high, mean_return=float(result.returns.mean()), seed=seed,
+        env_id=policy.env_id,
+        episodes=episodes,
+        successes=k,
+        success_rate=k / episodes,
+        ci95_low=low,
+        ci95_high=high,
+        mean_return=float(result.returns.mean()),
+        seed=seed,
     )

@@ -32,9 +32,7 @@ class Transitions:
     t: np.ndarray
 
 
-def relabel_indices(
-    t: np.ndarray, horizon: int, strategy: str, rng: np.random.Generator
-) -> np.ndarray:
+def relabel_indices(t: np.ndarray, horizon: int, strategy: str, rng: np.random.Generator) -> np.ndarray:
     """Index into achieved_goal of the replacement goal for each transition t.
 
     future:  uniform in [t + 1, T], as Baselines' floor(U * (T - t)) + t + 1

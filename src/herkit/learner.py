@@ -48,7 +48,9 @@ class Learner:
         self.grad_hook = grad_hook
         torch.manual_seed(seed)
         in_dim = spec.obs_dim + spec.goal_dim
-        self.actor = Actor(in_dim, spec.action_dim, config.hidden_size, config.hidden_layers, spec.max_action).to(device)
+        self.actor = Actor(in_dim, spec.action_dim, config.hidden_size, config.hidden_layers, spec.max_action).to(
+            device
+        )
         self.critic = Critics(
             in_dim, spec.action_dim, config.hidden_size, config.hidden_layers, spec.max_action, config.n_critics
         ).to(device)
@@ -64,9 +66,7 @@ class Learner:
         self.clip_range = (-horizon_return, 0.0) if config.clip_return else None
         self.updates = 0
         self._autocast: Any = (
-            (lambda: torch.autocast(device.type, dtype=torch.bfloat16))
-            if config.precision == "bf16"
-            else nullcontext
+            (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if config.precision == "bf16" else nullcontext
         )
 
     def update(self, batch: TensorBatch) -> dict[str, torch.Tensor]:
@@ -78,8 +78,11 @@ class Learner:
         cfg = self.config
         with torch.no_grad(), self._autocast():
             next_action = losses.smoothed_target_action(
-                self.actor_target(batch.next_inputs), cfg.target_noise or 0.0, cfg.target_noise_clip,
-                self.spec.max_action, self.generator,
+                self.actor_target(batch.next_inputs),
+                cfg.target_noise or 0.0,
+                cfg.target_noise_clip,
+                self.spec.max_action,
+                self.generator,
             )
             next_q = self.critic_target(batch.next_inputs, next_action).float()
         target = losses.critic_target(batch.reward, next_q, self.gamma, self.clip_range)
@@ -111,7 +114,8 @@ class Learner:
     def update_targets(self) -> None:
         """target <- polyak * target + (1 - polyak) * online, for actor and critics."""
         for online, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
-            t_params, o_params = list(target.parameters()), list(online.parameters())
+            t_params: list[torch.Tensor] = list(target.parameters())
+            o_params: list[torch.Tensor] = list(online.parameters())
             torch._foreach_lerp_(t_params, o_params, 1.0 - self.config.polyak)
 
     def state_dict(self) -> dict[str, Any]:

@@ -40,7 +40,11 @@ class Normalizer:
 
     def state_dict(self) -> dict[str, torch.Tensor | int]:
         # Tensors, not numpy arrays, so checkpoints load with torch.load(weights_only=True).
-        return {"sum": torch.from_numpy(self.sum.copy()), "sumsq": torch.from_numpy(self.sumsq.copy()), "count": self.count}
+        return {
+            "sum": torch.from_numpy(self.sum.copy()),
+            "sumsq": torch.from_numpy(self.sumsq.copy()),
+            "count": self.count,
+        }
 
     def load_state_dict(self, state: dict[str, torch.Tensor | int]) -> None:
         sum_, sumsq = state["sum"], state["sumsq"]

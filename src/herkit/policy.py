@@ -65,7 +65,10 @@ class Policy:
         spec = EnvSpec(**state["spec"])
         device = torch.device(device)
         actor = Actor(
-            spec.obs_dim + spec.goal_dim, spec.action_dim, int(state["hidden_size"]), int(state["hidden_layers"]),
+            spec.obs_dim + spec.goal_dim,
+            spec.action_dim,
+            int(state["hidden_size"]),
+            int(state["hidden_layers"]),
             spec.max_action,
         )
         actor.load_state_dict(state["actor"])

@@ -18,6 +18,7 @@ import numpy as np
 
 from herkit.envs import EnvSpec, make_env
 
+Seeds = Sequence[int] | np.ndarray
 StepResult = tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]
 ActFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -36,7 +37,7 @@ class _Envs:
     def __init__(self, env_id: str, n: int) -> None:
         self.envs = [make_env(env_id) for _ in range(n)]
 
-    def reset(self, seeds: Sequence[int]) -> dict[str, np.ndarray]:
+    def reset(self, seeds: Seeds) -> dict[str, np.ndarray]:
         return _stack([env.reset(seed=int(s))[0] for env, s in zip(self.envs, seeds, strict=True)])
 
     def step(self, actions: np.ndarray) -> StepResult:
@@ -118,7 +119,7 @@ class EnvPool:
         how = f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
         raise WorkerError(f"rollout worker {i} (pid {proc.pid}) died ({how})")
 
-    def _broadcast(self, cmd: str, data: Sequence[Any]) -> list[Any]:
+    def _broadcast(self, cmd: str, data: Sequence[Any] | np.ndarray) -> list[Any]:
         offsets = np.cumsum([0, *self.splits])
         for i, conn in enumerate(self.conns):
             try:
@@ -127,7 +128,7 @@ class EnvPool:
                 pass  # _receive names the dead worker
         return [self._receive(i) for i in range(len(self.conns))]
 
-    def reset(self, seeds: Sequence[int]) -> dict[str, np.ndarray]:
+    def reset(self, seeds: Seeds) -> dict[str, np.ndarray]:
         if self.local is not None:
             return self.local.reset(seeds)
         parts = self._broadcast("reset", list(seeds))
@@ -174,7 +175,7 @@ class Exploration:
         noisy = action + self.noise_eps * self.max_action * rng.standard_normal(action.shape)
         noisy = np.clip(noisy, -self.max_action, self.max_action)
         random_action = rng.uniform(-self.max_action, self.max_action, action.shape)
-        take_random = rng.random(action.shape[0]) < self.random_eps
+        take_random = np.less(rng.random(action.shape[0]), self.random_eps)
         return np.where(take_random[:, None], random_action, noisy).astype(np.float32)
 
 
@@ -191,7 +192,7 @@ def run_episodes(
     pool: EnvPool,
     spec: EnvSpec,
     act: ActFn,
-    seeds: Sequence[int],
+    seeds: Seeds,
     exploration: Exploration | None = None,
     rng: np.random.Generator | None = None,
     on_step: Callable[[dict[str, np.ndarray]], None] | None = None,
@@ -206,6 +207,7 @@ def run_episodes(
     o = pool.reset(seeds)
     obs[:, 0], achieved[:, 0] = o["observation"], o["achieved_goal"]
     success = np.zeros(n, np.float32)
+    terminated: np.ndarray
     for t in range(horizon):
         desired[:, t] = o["desired_goal"]
         a = act(o["observation"], o["desired_goal"])
@@ -234,7 +236,7 @@ def run_many(
     rng: np.random.Generator,
 ) -> EpisodeBatch:
     """Deterministic episodes in rounds of ``pool.n_envs``; extras of the last round are dropped."""
-    batches = []
+    batches: list[EpisodeBatch] = []
     while sum(b.success.shape[0] for b in batches) < n_episodes:
         seeds = rng.integers(0, 2**31 - 1, size=pool.n_envs)
         batches.append(run_episodes(pool, spec, act, seeds))

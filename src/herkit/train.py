@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -33,7 +32,7 @@ from tqdm import tqdm
 
 from herkit import checkpoint
 from herkit.config import Config, ConfigError, describe, from_dict, resolve
-from herkit.envs import EnvSpec, RewardFn, probe
+from herkit.envs import probe
 from herkit.her import Transitions, sample_transitions
 from herkit.learner import Learner, TensorBatch
 from herkit.logger import TensorBoard, summary_line, write_progress
@@ -218,8 +217,9 @@ class Trainer:
             previous, self.buffer_file = None, None
         checkpoint.save(ckpt_dir / "latest.pt", self.state_dict(sha))
         if best:
-            checkpoint.save(ckpt_dir / "best.pt", self.state_dict(None) | {"buffer": {"file": None, "sha256": None,
-                                                                                       "episodes": 0}})
+            checkpoint.save(
+                ckpt_dir / "best.pt", self.state_dict(None) | {"buffer": {"file": None, "sha256": None, "episodes": 0}}
+            )
         self._prune_buffers(ckpt_dir, keep={self.buffer_file, previous})
 
     @staticmethod
@@ -270,7 +270,12 @@ class Trainer:
         n = episodes["action"].shape[0]
         h = self.config.her
         tr = sample_transitions(
-            episodes, n, n * self.spec.horizon, h.replay_strategy, h.replay_prob or 0.0, self.reward_fn,
+            episodes,
+            n,
+            n * self.spec.horizon,
+            h.replay_strategy,
+            h.replay_prob or 0.0,
+            self.reward_fn,
             self.rngs["sample"],
         )
         self.normalizer.update(tr.obs, tr.goal)
@@ -355,12 +360,20 @@ class Trainer:
         tb = TensorBoard(self.run_dir / "tb", purge_step=self.progress.epoch + 1 if self.progress.epoch else None)
         n_envs = t.workers * t.rollouts_per_worker
         try:
-            with self._signals(), EnvPool(self.spec.env_id, n_envs, processes=t.workers if t.workers > 1 else 0) as pool:
+            with (
+                self._signals(),
+                EnvPool(self.spec.env_id, n_envs, processes=t.workers if t.workers > 1 else 0) as pool,
+            ):
                 while self.progress.epoch < t.epochs:
                     epoch_start = time.perf_counter()
                     bar = tqdm(
-                        total=t.cycles, initial=self.progress.cycle, desc=f"epoch {self.progress.epoch + 1}/{t.epochs}",
-                        unit="cycle", leave=False, disable=None, file=sys.stderr,
+                        total=t.cycles,
+                        initial=self.progress.cycle,
+                        desc=f"epoch {self.progress.epoch + 1}/{t.epochs}",
+                        unit="cycle",
+                        leave=False,
+                        disable=None,
+                        file=sys.stderr,
                     )
                     while self.progress.cycle < (t.cycles or 0):
                         self._cycle(pool)
