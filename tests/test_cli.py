@@ -177,3 +177,39 @@ def test_nan_loss_stops_with_message_and_keeps_checkpoint(tmp_path):
     assert r.returncode == 1
     assert "herkit: error: non-finite loss/" in r.stderr and "at epoch" in r.stderr
     assert "Traceback" not in r.stderr
+
+
+def worker_pids(pid):
+    out = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True).stdout.split()
+    pids = []
+    for child in out:
+        try:
+            cmdline = open(f"/proc/{child}/cmdline").read()
+        except OSError:
+            continue
+        if "multiprocessing.spawn" in cmdline and "resource_tracker" not in cmdline:
+            pids.append(int(child))
+    return pids
+
+
+def test_killed_rollout_worker_ends_run_with_checkpoint_and_resumes_exactly(tmp_path):
+    args = (*QUICK, "--workers", "2")
+    reference = tmp_path / "ref"
+    assert run_herkit("train", *args, "--epochs", "3", "--out", str(reference)).returncode == 0
+    run = tmp_path / "run"
+    proc = start("train", *args, "--epochs", "3", "--out", str(run))
+    wait_for_line(proc, "epoch 1/3")
+    pids = worker_pids(proc.pid)
+    assert len(pids) == 2
+    import os
+
+    os.kill(pids[1], signal.SIGKILL)
+    killed = time.monotonic()
+    assert proc.wait(timeout=60) == 1
+    assert time.monotonic() - killed < 30
+    err = proc.stderr.read()
+    assert "herkit: error: rollout worker" in err and "died (killed by signal SIGKILL)" in err
+    assert "checkpoint written" in err and "Traceback" not in err
+    r = run_herkit("train", "--resume", str(run))
+    assert r.returncode == 0, r.stderr
+    assert rows(run) == rows(reference)

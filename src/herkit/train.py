@@ -39,7 +39,7 @@ from herkit.logger import TensorBoard, summary_line, write_progress
 from herkit.normalizer import InputNormalizer
 from herkit.policy import Policy
 from herkit.replay import ReplayBuffer
-from herkit.rollout import EnvPool, Exploration, run_episodes, run_many
+from herkit.rollout import EnvPool, Exploration, WorkerError, run_episodes, run_many
 
 STREAMS = ("sample", "explore", "env", "test")
 
@@ -206,6 +206,15 @@ class Trainer:
 
     def save_checkpoint(self, best: bool = False) -> None:
         """latest.pt (with a buffer snapshot) and, on a new best test success, best.pt."""
+        try:
+            self._save_checkpoint(best)
+        except OSError as exc:  # a full disk, say: checkpoint.save leaves the previous files intact
+            raise TrainingError(
+                f"cannot write a checkpoint in {self.run_dir / 'checkpoints'}: {exc.strerror or exc}; "
+                "the previous checkpoint is intact"
+            ) from None
+
+    def _save_checkpoint(self, best: bool) -> None:
         ckpt_dir = self.run_dir / "checkpoints"
         sha = None
         if self.config.train.save_buffer:
@@ -248,6 +257,26 @@ class Trainer:
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
+
+    @contextmanager
+    def _checkpoint_on_worker_failure(self, epoch_start: float) -> Iterator[None]:
+        """If a rollout worker dies, checkpoint the state at the last cycle boundary and stop.
+
+        Workers fail only inside env stepping, before the cycle stores episodes or updates
+        anything, so restoring the RNG streams gives the exact state at that boundary.
+        """
+        snapshot = {name: rng.bit_generator.state for name, rng in self.rngs.items()}
+        try:
+            yield
+        except WorkerError as exc:
+            for name, rng in self.rngs.items():
+                rng.bit_generator.state = snapshot[name]
+            self.progress.wall_s += time.perf_counter() - epoch_start
+            self.save_checkpoint()
+            raise TrainingError(
+                f"{exc}; checkpoint written at epoch {self.progress.epoch + 1} cycle {self.progress.cycle}, "
+                f"continue with: herkit train --resume {self.run_dir}"
+            ) from None
 
     def _sample(self, n: int) -> Transitions:
         h = self.config.her
@@ -376,7 +405,8 @@ class Trainer:
                         file=sys.stderr,
                     )
                     while self.progress.cycle < (t.cycles or 0):
-                        self._cycle(pool)
+                        with self._checkpoint_on_worker_failure(epoch_start):
+                            self._cycle(pool)
                         self.progress.cycle += 1
                         bar.update(1)
                         if self.stop_signal is not None:
@@ -385,7 +415,8 @@ class Trainer:
                             self.save_checkpoint()
                             raise Interrupted(self.stop_signal)
                     bar.close()
-                    row = self._finish_epoch(pool, epoch_start)
+                    with self._checkpoint_on_worker_failure(epoch_start):
+                        row = self._finish_epoch(pool, epoch_start)
                     tb.log(row)
                     self.echo(summary_line(row, t.epochs))
                     if self.stop_signal is not None:
