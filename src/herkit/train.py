@@ -174,7 +174,6 @@ class Trainer:
             "config": self.config.to_dict(),
             "policy": self.policy.state_dict(),
             "learner": self.learner.state_dict(),
-            "normalizer": self.normalizer.state_dict(),
             "rngs": {name: rng.bit_generator.state for name, rng in self.rngs.items()},
             "torch_rng": torch.get_rng_state(),
             "progress": dataclasses.asdict(self.progress),
@@ -187,7 +186,7 @@ class Trainer:
         if saved != self.spec.env_id:
             raise checkpoint.CheckpointError(f"checkpoint is for {saved}, not {self.spec.env_id}")
         self.learner.load_state_dict(state["learner"])
-        self.normalizer.load_state_dict(state["normalizer"])
+        self.normalizer.load_state_dict(state["policy"]["normalizer"])
         for name, rng in self.rngs.items():
             rng.bit_generator.state = state["rngs"][name]
         torch.set_rng_state(state["torch_rng"])
