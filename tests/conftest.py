@@ -39,6 +39,8 @@ QUICK = (
     "5000",
     "--device",
     "cpu",
+    "--threads",
+    "1",
 )
 
 

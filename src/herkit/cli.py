@@ -7,11 +7,15 @@ training faults exit 1; Ctrl-C exits 130 and SIGTERM 143, after a checkpoint.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
+import time
 import warnings
 from pathlib import Path
 from typing import Any
+
+import numpy as np
 
 from herkit import __version__
 
@@ -90,6 +94,42 @@ def build_parser() -> argparse.ArgumentParser:
         help="which checkpoint of a run directory (default best)",
     )
     ev.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+
+    dm = sub.add_parser(
+        "demos",
+        help="record, inspect and import demonstration sets",
+        description="Demo sets are Minari datasets (HDF5, no pickle); train on one with herkit train --demos PATH.",
+    )
+    dsub = dm.add_subparsers(dest="demos_command", metavar="ACTION")
+    rec = dsub.add_parser(
+        "record",
+        help="record successful episodes of a trained policy",
+        description="Run a run's (or checkpoint's) policy deterministically on fresh seeds and "
+        "keep N successful episodes as a Minari dataset.",
+    )
+    rec.add_argument("path", help="run directory or checkpoint file")
+    rec.add_argument("--episodes", type=int, default=100, help="successful episodes to keep (default 100)")
+    rec.add_argument("--checkpoint", choices=("best", "latest"), default="best", help="default best")
+    rec.add_argument("--seed", type=int, default=0, help="seed of the recording episodes (default 0)")
+    rec.add_argument(
+        "--max-attempts", type=int, default=None, help="give up after this many episodes (default 20 x --episodes)"
+    )
+    rec.add_argument("-o", "--out", default=None, help="output directory (default RUN/demos-CHECKPOINT-N)")
+    info = dsub.add_parser("info", help="summarise a demo set")
+    info.add_argument("path", help="Minari dataset directory or id, or a Baselines .npz (with --env)")
+    info.add_argument("--env", default=None, help="env id of a Baselines .npz")
+    info.add_argument("--allow-pickle", action="store_true", help="needed to read a Baselines .npz")
+    info.add_argument("--json", action="store_true", help="print one JSON object")
+    imp = dsub.add_parser(
+        "import",
+        help="convert an OpenAI Baselines demo .npz to a Minari dataset",
+        description="Baselines demo files hold pickled Python objects; unpickling can run code "
+        "hidden in the file, so importing needs --allow-pickle.",
+    )
+    imp.add_argument("file", help="the .npz file (keys obs, acs, info)")
+    imp.add_argument("--env", required=True, help="env id the demos were recorded on")
+    imp.add_argument("-o", "--out", required=True, help="output directory for the Minari dataset")
+    imp.add_argument("--allow-pickle", action="store_true", help="trust the file's source and unpickle it")
     return parser
 
 
@@ -175,9 +215,75 @@ def cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_demos(args: argparse.Namespace) -> int:
+    from herkit import demos, load_policy, resolve_checkpoint
+    from herkit.envs import probe
+
+    if args.demos_command == "record":
+        if args.episodes <= 0:
+            raise UsageError(f"--episodes must be > 0, got {args.episodes}")
+        ckpt = resolve_checkpoint(args.path, args.checkpoint)
+        policy = load_policy(args.path, which=args.checkpoint)
+        start = time.perf_counter()
+        recorded, attempts = demos.record_from_policy(policy, args.episodes, args.seed, args.max_attempts)
+        run_dir = Path(args.path) if Path(args.path).is_dir() else None
+        out = Path(args.out) if args.out else (run_dir or ckpt.parent) / f"demos-{args.checkpoint}-{args.episodes}"
+        from herkit import checkpoint
+
+        state = checkpoint.load(ckpt)
+        meta = {
+            "source_run": str(run_dir or ckpt.parent),
+            "source_checkpoint": str(ckpt),
+            "algo": state.get("config", {}).get("agent", {}).get("algo", "?"),
+            "herkit_version": __version__,
+            "attempts": attempts,
+            "seed": args.seed,
+            "epoch": state.get("progress", {}).get("epoch"),
+        }
+        recorded = dataclasses.replace(
+            recorded, metadata=meta, epochs=np.full(recorded.n_episodes, meta["epoch"] or -1, np.int64)
+        )
+        spec, _ = probe(policy.env_id)
+        demos.save(recorded, out, spec)
+        print(
+            f"recorded {recorded.n_episodes} successful episodes in {attempts} attempts "
+            f"({recorded.n_episodes / attempts:.1%} success, {time.perf_counter() - start:.1f} s); wrote {out}"
+        )
+        return 0
+    if args.demos_command == "info":
+        reward_fn = probe(args.env)[1] if args.env else None
+        demo_set = demos.load(args.path, args.allow_pickle, args.env, reward_fn)
+        if args.json:
+            print(
+                json.dumps(
+                    {
+                        "env_id": demo_set.env_id,
+                        "episodes": demo_set.n_episodes,
+                        "transitions": demo_set.n_transitions,
+                        "success_share": float(demo_set.success.mean()),
+                        "epochs": sorted({int(e) for e in demo_set.epochs}),
+                        "metadata": demo_set.metadata,
+                    },
+                    default=str,
+                )
+            )
+        else:
+            print(demo_set.summary())
+        return 0
+    if args.demos_command == "import":
+        spec, reward_fn = probe(args.env)
+        demo_set = demos.load(args.file, args.allow_pickle, args.env, reward_fn)
+        demos.check(demo_set, spec, source=args.file)
+        demos.save(demo_set, Path(args.out), spec)
+        print(f"imported {demo_set.n_episodes} episodes of {args.env} from {args.file}; wrote {args.out}")
+        return 0
+    raise UsageError("herkit demos needs an action: record, info or import (see herkit demos --help)")
+
+
 def main(argv: list[str] | None = None) -> int:
     from herkit.checkpoint import CheckpointError
     from herkit.config import ConfigError
+    from herkit.demos import DemoError
     from herkit.envs import EnvError
     from herkit.rollout import WorkerError
     from herkit.train import TrainingError
@@ -189,8 +295,9 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     warnings.formatwarning = lambda msg, cat, *a, **k: f"herkit: warning: {msg}\n"  # type: ignore[assignment]
     try:
-        return cmd_train(args) if args.command == "train" else cmd_eval(args)
-    except (UsageError, ConfigError, EnvError, CheckpointError) as exc:
+        commands = {"train": cmd_train, "eval": cmd_eval, "demos": cmd_demos}
+        return commands[args.command](args)
+    except (UsageError, ConfigError, EnvError, CheckpointError, DemoError) as exc:
         print(f"herkit: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except (TrainingError, WorkerError) as exc:

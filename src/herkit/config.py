@@ -27,6 +27,10 @@ DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "bf16")
 TARGET_UPDATES = ("cycle", "actor_step")
 BUFFER_OVERWRITES = ("fifo", "random")
+LOSS_WEIGHTS = ("paper", "baselines")
+# (rl_weight, bc_weight) of each preset: the paper adds the losses with equal weight;
+# Baselines (Nair et al.'s variant) used 0.001 x RL + 0.0078 x BC.
+LOSS_WEIGHT_PRESETS = {"paper": (1.0, 1.0), "baselines": (0.001, 0.0078)}
 
 
 class ConfigError(ValueError):
@@ -103,7 +107,29 @@ class TrainConfig:
     save_buffer: bool = _f(True, "snapshot the replay buffer with each checkpoint (needed for exact resume)")
 
 
-SECTIONS: dict[str, type] = {"env": EnvConfig, "her": HerConfig, "agent": AgentConfig, "train": TrainConfig}
+@dataclass(frozen=True)
+class DemoConfig:
+    demos: str | None = _f(None, "demo set to learn from: a Minari dataset path or id, or a Baselines .npz")
+    demo_batch: int = _f(128, "demo transitions per update per worker, out of batch_size")
+    q_filter: bool = _f(True, "apply the BC loss only where Q(s, a_demo) > Q(s, pi(s))")
+    loss_weights: str = _f(
+        "paper", "preset for rl_weight / bc_weight: paper (1, 1) | baselines (0.001, 0.0078)", choices=LOSS_WEIGHTS
+    )
+    bc_weight: float | None = _f(None, "weight of the BC loss in the actor loss (default: from loss_weights)")
+    rl_weight: float | None = _f(None, "weight of the RL actor loss (default: from loss_weights)")
+    demo_her: bool = _f(True, "HER-relabel demo samples too (Baselines: yes)")
+    demo_normalizer: bool = _f(True, "update the normaliser from the demos before training (Baselines: yes)")
+    allow_pickle: bool = _f(False, "allow reading Baselines .npz demos, which need pickle (can run code)")
+    record_demos: bool = _f(False, "keep every successful test episode of this run as its demo set (run/demos)")
+
+
+SECTIONS: dict[str, type] = {
+    "env": EnvConfig,
+    "her": HerConfig,
+    "agent": AgentConfig,
+    "train": TrainConfig,
+    "demos": DemoConfig,
+}
 
 
 @dataclass(frozen=True)
@@ -112,6 +138,7 @@ class Config:
     her: HerConfig = field(default_factory=HerConfig)
     agent: AgentConfig = field(default_factory=AgentConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    demos: DemoConfig = field(default_factory=DemoConfig)
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         return {name: dataclasses.asdict(getattr(self, name)) for name in SECTIONS}
@@ -119,6 +146,11 @@ class Config:
     @property
     def total_batch_size(self) -> int:
         return self.train.workers * self.train.batch_size
+
+    @property
+    def total_demo_batch(self) -> int:
+        """Demo rows per learner batch (0 without demos)."""
+        return self.train.workers * self.demos.demo_batch if self.demos.demos else 0
 
 
 def field_table() -> list[tuple[str, str, dataclasses.Field[Any]]]:
@@ -249,7 +281,13 @@ def resolve(config: Config, horizon: int) -> Config:
     if cycles is None:
         cycles = 10 if config.env.env_id.startswith("FetchReach") else 50
     train = dataclasses.replace(config.train, cycles=cycles)
-    resolved = Config(env=config.env, her=her, agent=agent, train=train)
+    rl_weight, bc_weight = LOSS_WEIGHT_PRESETS[config.demos.loss_weights]
+    demos = dataclasses.replace(
+        config.demos,
+        rl_weight=config.demos.rl_weight if config.demos.rl_weight is not None else rl_weight,
+        bc_weight=config.demos.bc_weight if config.demos.bc_weight is not None else bc_weight,
+    )
+    resolved = Config(env=config.env, her=her, agent=agent, train=train, demos=demos)
     validate(resolved)
     return resolved
 
@@ -301,6 +339,14 @@ def validate(config: Config) -> None:
     unit("polyak", a.polyak)
     unit("replay_prob", h.replay_prob)
     unit("random_eps", t.random_eps)
+    d = config.demos
+    positive("demo_batch", d.demo_batch, allow_zero=True)
+    positive("bc_weight", d.bc_weight, allow_zero=True)
+    positive("rl_weight", d.rl_weight, allow_zero=True)
+    if d.demos and d.demo_batch >= t.batch_size:
+        raise ConfigError(f"demo_batch ({d.demo_batch}) must be smaller than batch_size ({t.batch_size})")
+    if d.demos and d.demo_batch == 0:
+        raise ConfigError("demo_batch must be > 0 when training with --demos")
     positive("noise_eps", t.noise_eps, allow_zero=True)
 
 

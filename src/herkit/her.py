@@ -10,7 +10,7 @@ is (obs[t], action[t], obs[t + 1]) and its reward is
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -89,3 +89,8 @@ def sample_transitions(
         episode=ep,
         t=t,
     )
+
+
+def concat_transitions(parts: list[Transitions]) -> Transitions:
+    """Rows of several batches in order (e.g. replay rows, then demo rows)."""
+    return Transitions(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(Transitions)})

@@ -18,7 +18,7 @@ import torch
 from torch import nn
 
 from herkit import losses
-from herkit.config import AgentConfig
+from herkit.config import AgentConfig, DemoConfig
 from herkit.envs import EnvSpec
 from herkit.networks import Actor, Critics
 
@@ -31,6 +31,7 @@ class TensorBatch:
     next_inputs: torch.Tensor
     action: torch.Tensor
     reward: torch.Tensor
+    is_demo: torch.Tensor | None = None  # bool (batch,): rows from the demo buffer
 
 
 class Learner:
@@ -41,10 +42,12 @@ class Learner:
         device: torch.device,
         seed: int,
         grad_hook: Callable[[list[nn.Parameter]], None] | None = None,
+        demos: DemoConfig | None = None,
     ) -> None:
         assert config.gamma is not None and config.n_critics is not None, "resolve the config first"
         assert config.target_noise is not None and config.policy_delay is not None
         self.config, self.spec, self.device = config, spec, device
+        self.demos = demos
         self.grad_hook = grad_hook
         torch.manual_seed(seed)
         in_dim = spec.obs_dim + spec.goal_dim
@@ -97,11 +100,34 @@ class Learner:
                 action = self.actor(batch.inputs)
                 q_pi = self.critic(batch.inputs, action)[0].float()
             actor_loss = losses.actor_loss(q_pi, action.float(), self.spec.max_action, cfg.action_l2)
+            if batch.is_demo is not None and self.demos is not None:
+                actor_loss, demo_metrics = self._with_bc(actor_loss, batch, action.float(), q_pi)
+                metrics.update(demo_metrics)
             self._step(self.actor_opt, actor_loss, self.actor)
             metrics["loss/actor"] = actor_loss.detach()
             if cfg.target_update == "actor_step":
                 self.update_targets()
         return metrics
+
+    def _with_bc(
+        self, rl_loss: torch.Tensor, batch: TensorBatch, action: torch.Tensor, q_pi: torch.Tensor
+    ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """rl_weight x RL loss + bc_weight x BC loss on the demo rows (Q-filtered if enabled).
+
+        The filter compares the (first) critic at the demo action with the same critic at
+        the policy's action; it is a mask, so no gradient flows through it.
+        """
+        assert self.demos is not None and batch.is_demo is not None
+        demo = batch.is_demo
+        mask = None
+        if self.demos.q_filter:
+            with torch.no_grad(), self._autocast():
+                q_demo = self.critic(batch.inputs[demo], batch.action[demo])[0].float()
+            mask = losses.q_filter_mask(q_demo, q_pi.detach()[demo])
+        bc = losses.bc_loss(action[demo], batch.action[demo], mask)
+        total = (self.demos.rl_weight or 0.0) * rl_loss + (self.demos.bc_weight or 0.0) * bc
+        passed = mask.float().mean() if mask is not None else torch.ones((), device=bc.device)
+        return total, {"demo/bc_loss": bc.detach(), "demo/q_filter_pass": passed}
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, module: nn.Module) -> None:
         optimizer.zero_grad(set_to_none=True)

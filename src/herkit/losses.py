@@ -45,3 +45,16 @@ def critic_loss(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
 def actor_loss(q_pi: torch.Tensor, action: torch.Tensor, max_action: float, action_l2: float) -> torch.Tensor:
     """-mean Q(s, pi(s)) + action_l2 * mean((pi(s) / max_action)^2), Baselines' actor loss."""
     return -q_pi.mean() + action_l2 * (action / max_action).square().mean()
+
+
+def q_filter_mask(q_demo_action: torch.Tensor, q_policy_action: torch.Tensor) -> torch.Tensor:
+    """Nair et al.'s Q-filter: True where the critic prefers the demo action, Q(s, a_demo) > Q(s, pi(s))."""
+    return q_demo_action > q_policy_action
+
+
+def bc_loss(policy_action: torch.Tensor, demo_action: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
+    """Behaviour cloning: SUM over (masked) demo rows of ||pi(s) - a_demo||^2, as in the paper."""
+    per_row = (policy_action - demo_action).square().sum(dim=-1)
+    if mask is not None:
+        per_row = per_row * mask.to(per_row.dtype)
+    return per_row.sum()

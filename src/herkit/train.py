@@ -30,16 +30,16 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from herkit import checkpoint
+from herkit import checkpoint, demos
 from herkit.config import Config, ConfigError, describe, from_dict, resolve
 from herkit.envs import probe
-from herkit.her import Transitions, sample_transitions
+from herkit.her import Transitions, concat_transitions, sample_transitions
 from herkit.learner import Learner, TensorBatch
 from herkit.logger import TensorBoard, summary_line, write_progress
 from herkit.normalizer import InputNormalizer
 from herkit.policy import Policy
 from herkit.replay import ReplayBuffer
-from herkit.rollout import EnvPool, Exploration, WorkerError, run_episodes, run_many
+from herkit.rollout import EnvPool, EpisodeBatch, Exploration, WorkerError, run_episodes, run_many
 
 STREAMS = ("sample", "explore", "env", "test")
 
@@ -150,7 +150,12 @@ class Trainer:
         torch.set_flush_denormal(True)  # denormals slow the CPU update down measurably
         seeds = np.random.SeedSequence(t.seed).spawn(len(STREAMS))
         self.rngs = {name: np.random.default_rng(s) for name, s in zip(STREAMS, seeds, strict=True)}
-        self.learner = Learner(self.spec, cfg.agent, self.device, seed=t.seed)
+        self.demo_set: demos.DemoSet | None = None
+        self.demo_buffer: ReplayBuffer | None = None
+        if cfg.demos.demos:
+            self.demo_set, self.demo_buffer = self._load_demos()
+        demo_cfg = cfg.demos if self.demo_set is not None else None
+        self.learner = Learner(self.spec, cfg.agent, self.device, seed=t.seed, demos=demo_cfg)
         self.normalizer = InputNormalizer(
             self.spec.obs_dim, self.spec.goal_dim, cfg.agent.clip_obs, cfg.agent.norm_eps, cfg.agent.clip_norm
         )
@@ -161,8 +166,41 @@ class Trainer:
         self.accumulator = EpochAccumulator()
         self.stop_signal: int | None = None
         self.buffer_file: str | None = None
+        self.recorded = demos.empty(self.spec, self._demo_metadata()) if cfg.demos.record_demos else None
         if resume_state is not None:
             self._load_state(resume_state)
+        elif self.demo_set is not None and cfg.demos.demo_normalizer:
+            self._update_normalizer(self.demo_set.episodes)
+
+    # ----------------------------------------------------------------- demos
+    def _load_demos(self) -> tuple[demos.DemoSet, ReplayBuffer]:
+        d = self.config.demos
+        assert d.demos is not None
+        demo_set = demos.load(d.demos, d.allow_pickle, self.spec.env_id, self.reward_fn)
+        demos.check(demo_set, self.spec, source=f"demos {d.demos}")
+        buffer = ReplayBuffer(self.spec, demo_set.n_transitions)
+        buffer.store(demo_set.episodes, np.random.default_rng(0))
+        self.echo(f"demos: {demo_set.summary()}")
+        return demo_set, buffer
+
+    def _demo_metadata(self) -> dict[str, Any]:
+        from herkit import __version__
+
+        return {
+            "source_run": str(self.run_dir),
+            "source_checkpoint": "test episodes during training",
+            "algo": self.config.agent.algo,
+            "herkit_version": __version__,
+            "seed": self.config.train.seed,
+        }
+
+    def _record(self, batch: EpisodeBatch) -> None:
+        """Keep the successful test episodes of this epoch (--record-demos) and write the set."""
+        assert self.recorded is not None
+        kept = demos.successful(batch, self.spec.env_id, self.reward_fn, epoch=self.progress.epoch)
+        self.recorded = demos.concat(self.recorded, kept)
+        if self.recorded.n_episodes:
+            demos.save(self.recorded, self.run_dir / "demos", self.spec)
 
     # ----------------------------------------------------------------- state
     def state_dict(self, with_buffer_sha: str | None) -> dict[str, Any]:
@@ -192,6 +230,10 @@ class Trainer:
         torch.set_rng_state(state["torch_rng"])
         self.progress = Progress(**state["progress"])
         self.accumulator = EpochAccumulator.from_state(state["accumulator"])
+        if self.recorded is not None and (self.run_dir / "demos").exists():
+            # Written before each epoch's checkpoint: drop episodes of epochs after the checkpoint.
+            saved = demos.load_minari(str(self.run_dir / "demos"))
+            self.recorded = demos.select(saved, saved.epochs <= self.progress.epoch)
         info = state["buffer"]
         if info["file"]:
             arrays = checkpoint.load_arrays(self.run_dir / "checkpoints" / info["file"], info["sha256"])
@@ -277,11 +319,20 @@ class Trainer:
                 f"continue with: herkit train --resume {self.run_dir}"
             ) from None
 
-    def _sample(self, n: int) -> Transitions:
-        h = self.config.her
-        return self.buffer.sample(n, h.replay_strategy, h.replay_prob or 0.0, self.reward_fn, self.rngs["sample"])
+    def _sample(self) -> tuple[Transitions, np.ndarray | None]:
+        """A learner batch: replay rows, then (with demos) ``total_demo_batch`` demo rows, and the demo mask."""
+        h, total, n_demo = self.config.her, self.config.total_batch_size, self.config.total_demo_batch
+        prob, rng = h.replay_prob or 0.0, self.rngs["sample"]
+        replay = self.buffer.sample(total - n_demo, h.replay_strategy, prob, self.reward_fn, rng)
+        if self.demo_buffer is None:
+            return replay, None
+        demo_prob = prob if self.config.demos.demo_her else 0.0
+        demo_rows = self.demo_buffer.sample(n_demo, h.replay_strategy, demo_prob, self.reward_fn, rng)
+        is_demo = np.zeros(total, bool)
+        is_demo[total - n_demo :] = True
+        return concat_transitions([replay, demo_rows]), is_demo
 
-    def _tensor_batch(self, tr: Transitions) -> TensorBatch:
+    def _tensor_batch(self, tr: Transitions, is_demo: np.ndarray | None = None) -> TensorBatch:
         def put(x: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(x, np.float32)).to(self.device, non_blocking=True)
 
@@ -290,6 +341,7 @@ class Trainer:
             next_inputs=put(self.normalizer(tr.next_obs, tr.goal)),
             action=put(tr.action),
             reward=put(tr.reward),
+            is_demo=torch.from_numpy(is_demo).to(self.device) if is_demo is not None else None,
         )
 
     def _update_normalizer(self, episodes: dict[str, np.ndarray]) -> None:
@@ -317,7 +369,7 @@ class Trainer:
         self.progress.env_steps += pool.n_envs * self.spec.horizon
         self.accumulator.add({"train/success_rate": float(batch.success.mean(dtype=np.float64))})
         for _ in range(t.batches_per_cycle):
-            metrics = self.learner.update(self._tensor_batch(self._sample(self.config.total_batch_size)))
+            metrics = self.learner.update(self._tensor_batch(*self._sample()))
             self.accumulator.add(metrics)
         if self.config.agent.target_update == "cycle":
             self.learner.update_targets()
@@ -334,6 +386,8 @@ class Trainer:
         if n == 0:
             return float("nan"), float("nan")
         result = run_many(pool, self.spec, self.policy.act, n, self.rngs["test"])
+        if self.recorded is not None:
+            self._record(result)
         return float(result.success.mean(dtype=np.float64)), float(result.returns.mean(dtype=np.float64))
 
     def _finish_epoch(self, pool: EnvPool, epoch_start: float) -> dict[str, Any]:
@@ -357,6 +411,11 @@ class Trainer:
             "q/mean": acc.mean("q/mean"),
             "buffer/episodes": len(self.buffer),
         }
+        if self.demo_set is not None:
+            row["demo/bc_loss"] = acc.mean("demo/bc_loss")
+            row["demo/q_filter_pass"] = acc.mean("demo/q_filter_pass")
+        if self.recorded is not None:
+            row["demos/recorded"] = self.recorded.n_episodes
         self.accumulator = EpochAccumulator()
         self.progress.rows.append(row)
         best = test_success > self.progress.best_success

@@ -1,0 +1,363 @@
+"""Demonstration sets: recording, the Minari format, the Baselines .npz import, checks.
+
+A demo set is a batch of whole episodes in the time-index convention of
+:mod:`herkit.her`, plus per-episode success and the epoch it was recorded in.
+On disk it is a Minari dataset (Farama's offline-RL format, HDF5 underneath):
+observations as the env's Dict space with T + 1 rows per episode, actions,
+rewards, and ``infos["is_success"]``; herkit's own facts (env id, source run
+and checkpoint, algorithm, epochs, herkit version) are in the dataset metadata
+under keys starting with ``herkit_``. Loading needs no pickle.
+
+OpenAI Baselines' demo scripts wrote ``.npz`` files of Python objects (lists of
+observation dicts); reading those needs pickle, which can run code hidden in
+the file, so it is refused unless the user passes ``allow_pickle=True``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from herkit.envs import EnvSpec, RewardFn
+from herkit.policy import Policy
+from herkit.replay import EPISODE_KEYS, episode_shapes
+from herkit.rollout import EpisodeBatch
+
+FORMAT = "herkit-demos/1"
+
+
+class DemoError(ValueError):
+    """A demo set is missing, unreadable, empty, non-finite or for another env (user-facing)."""
+
+
+@dataclass(frozen=True)
+class DemoSet:
+    env_id: str
+    episodes: dict[str, np.ndarray]
+    rewards: np.ndarray  # (n, T) env rewards of the stored transitions
+    success: np.ndarray  # (n,) is_success at the last step
+    epochs: np.ndarray  # (n,) epoch of the run each episode came from; -1 if not from a training run
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.episodes["action"].shape[0])
+
+    @property
+    def horizon(self) -> int:
+        return int(self.episodes["action"].shape[1])
+
+    @property
+    def n_transitions(self) -> int:
+        return self.n_episodes * self.horizon
+
+    def summary(self) -> str:
+        epochs = self.epochs[self.epochs >= 0]
+        epoch_text = f"epochs {int(epochs.min())}-{int(epochs.max())}" if epochs.size else "epochs: n/a"
+        source = self.metadata.get("source_run") or self.metadata.get("source") or "unknown"
+        ckpt = self.metadata.get("source_checkpoint")
+        return (
+            f"env {self.env_id} | {self.n_episodes} episodes | {self.n_transitions} transitions | "
+            f"success {float(self.success.mean()) if self.n_episodes else float('nan'):.3f} | "
+            f"source {source}{f' ({ckpt})' if ckpt else ''} | algo {self.metadata.get('algo', '?')} | {epoch_text}"
+        )
+
+
+def empty(spec: EnvSpec, metadata: dict[str, Any] | None = None) -> DemoSet:
+    shapes = episode_shapes(spec)
+    return DemoSet(
+        env_id=spec.env_id,
+        episodes={k: np.zeros((0, *shapes[k]), np.float32) for k in EPISODE_KEYS},
+        rewards=np.zeros((0, spec.horizon), np.float32),
+        success=np.zeros(0, bool),
+        epochs=np.zeros(0, np.int64),
+        metadata=dict(metadata or {}),
+    )
+
+
+def successful(batch: EpisodeBatch, env_id: str, reward_fn: RewardFn, epoch: int = -1) -> DemoSet:
+    """The successful episodes of a batch (success = is_success at the last step)."""
+    keep = batch.success > 0.5
+    episodes = {k: v[keep] for k, v in batch.episodes.items()}
+    rewards = np.asarray(
+        reward_fn(episodes["achieved_goal"][:, 1:], episodes["desired_goal"], None), np.float32
+    ).reshape(episodes["action"].shape[:2])
+    n = int(keep.sum())
+    return DemoSet(env_id, episodes, rewards, np.ones(n, bool), np.full(n, epoch, np.int64))
+
+
+def concat(a: DemoSet, b: DemoSet) -> DemoSet:
+    if a.env_id != b.env_id:
+        raise DemoError(f"cannot join demos of {a.env_id} and {b.env_id}")
+    return replace(
+        a,
+        episodes={k: np.concatenate([a.episodes[k], b.episodes[k]]) for k in EPISODE_KEYS},
+        rewards=np.concatenate([a.rewards, b.rewards]),
+        success=np.concatenate([a.success, b.success]),
+        epochs=np.concatenate([a.epochs, b.epochs]),
+    )
+
+
+def select(demos: DemoSet, mask: np.ndarray) -> DemoSet:
+    return replace(
+        demos,
+        episodes={k: v[mask] for k, v in demos.episodes.items()},
+        rewards=demos.rewards[mask],
+        success=demos.success[mask],
+        epochs=demos.epochs[mask],
+    )
+
+
+# ----------------------------------------------------------------------- checks
+def check(demos: DemoSet, spec: EnvSpec | None = None, source: str = "demos") -> None:
+    """Refuse empty, non-finite, or (given ``spec``) incompatible demo sets, naming what is wrong."""
+    if demos.n_episodes == 0:
+        raise DemoError(f"{source} holds no episodes")
+    for key in (*EPISODE_KEYS, "rewards"):
+        values = demos.rewards if key == "rewards" else demos.episodes[key]
+        bad = ~np.isfinite(values).reshape(values.shape[0], -1).all(axis=1)
+        if bad.any():
+            raise DemoError(f"{source}: episode {int(np.argmax(bad))} has NaN or inf in {key}")
+    if spec is None:
+        return
+    if demos.env_id != spec.env_id:
+        raise DemoError(f"{source} were recorded on {demos.env_id}, but this run trains on {spec.env_id}")
+    expected = episode_shapes(spec)
+    for key in EPISODE_KEYS:
+        got = demos.episodes[key].shape[1:]
+        if got != expected[key]:
+            raise DemoError(f"{source} have {key} of shape {got} per episode, but {spec.env_id} needs {expected[key]}")
+
+
+# ---------------------------------------------------------------------- Minari
+def _spaces(spec: EnvSpec) -> tuple[Any, Any]:
+    import gymnasium as gym
+
+    box = lambda n: gym.spaces.Box(-np.inf, np.inf, (n,), np.float64)  # noqa: E731
+    obs_space = gym.spaces.Dict(
+        {"observation": box(spec.obs_dim), "achieved_goal": box(spec.goal_dim), "desired_goal": box(spec.goal_dim)}
+    )
+    action_space = gym.spaces.Box(-spec.max_action, spec.max_action, (spec.action_dim,), np.float32)
+    return obs_space, action_space
+
+
+def save(demos: DemoSet, path: Path, spec: EnvSpec) -> Path:
+    """Write a Minari dataset at ``path`` (a directory), replacing any old one atomically."""
+    import minari
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+    from minari.dataset.minari_storage import MinariStorage
+
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    obs_space, action_space = _spaces(spec)
+    storage = MinariStorage.new(tmp, observation_space=obs_space, action_space=action_space, data_format="hdf5")
+    ep = demos.episodes
+    buffers = []
+    for i in range(demos.n_episodes):
+        success = np.zeros(demos.horizon + 1, bool)
+        success[-1] = bool(demos.success[i])
+        buffers.append(
+            EpisodeBuffer(
+                id=i,
+                observations={
+                    "observation": ep["obs"][i],
+                    "achieved_goal": ep["achieved_goal"][i],
+                    # Gymnasium returns the goal with every observation; row T repeats the last goal.
+                    "desired_goal": np.concatenate([ep["desired_goal"][i], ep["desired_goal"][i][-1:]]),
+                },
+                actions=ep["action"][i],
+                rewards=demos.rewards[i],
+                terminations=np.zeros(demos.horizon, bool),
+                truncations=np.eye(1, demos.horizon, demos.horizon - 1, dtype=bool)[0],
+                infos={"is_success": success},
+            )
+        )
+    storage.update_episodes(buffers)
+    env_name = demos.env_id.split("-v")[0]
+    storage.update_metadata(
+        {
+            "dataset_id": f"herkit/{env_name}/{path.name.replace('_', '-')}-v0",
+            "minari_version": minari.__version__,
+            "algorithm_name": f"herkit {demos.metadata.get('algo', '?')}+HER",
+            "description": "Successful deterministic episodes recorded by herkit",
+            "herkit_format": FORMAT,
+            "herkit_env_id": demos.env_id,
+            "herkit_spec": {
+                "obs_dim": spec.obs_dim,
+                "goal_dim": spec.goal_dim,
+                "action_dim": spec.action_dim,
+                "max_action": spec.max_action,
+                "horizon": spec.horizon,
+            },
+            "herkit_epochs": [int(e) for e in demos.epochs],
+            "herkit_metadata": demos.metadata,
+        }
+    )
+    if path.exists():
+        old = path.with_name(path.name + ".old")
+        shutil.rmtree(old, ignore_errors=True)
+        path.rename(old)
+        tmp.rename(path)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        tmp.rename(path)
+    return path
+
+
+def _minari_data_path(source: str) -> Path:
+    path = Path(source)
+    if path.is_dir():
+        for candidate in (path, path / "data"):
+            if (candidate / "metadata.json").is_file():
+                return candidate
+        raise DemoError(f"{source} is a directory but not a Minari dataset (no metadata.json)")
+    try:
+        from minari.storage.local import get_dataset_path
+
+        data = Path(get_dataset_path(source)) / "data"
+    except Exception as exc:  # invalid id syntax and the like
+        raise DemoError(f"{source!r} is neither a demo file or directory nor a Minari dataset id ({exc})") from None
+    if not (data / "metadata.json").is_file():
+        raise DemoError(f"no demo file or directory {source!r}, and no local Minari dataset with that id")
+    return data
+
+
+def load_minari(source: str) -> DemoSet:
+    from minari import MinariDataset
+
+    data_path = _minari_data_path(source)
+    try:
+        meta = json.loads((data_path / "metadata.json").read_text())
+        dataset = MinariDataset(data_path)
+        episodes = list(dataset.iterate_episodes())
+    except DemoError:
+        raise
+    except Exception as exc:  # h5py / json errors on truncated or corrupt files
+        raise DemoError(f"cannot read demos {source}: {type(exc).__name__}: {exc}".splitlines()[0]) from None
+    env_id = meta.get("herkit_env_id") or (dataset.spec.env_spec.id if dataset.spec.env_spec else None)
+    if env_id is None:
+        raise DemoError(f"{source}: the dataset names no env id")
+    if not episodes:
+        raise DemoError(f"{source} holds no episodes")
+    lengths = {len(e.actions) for e in episodes}
+    if len(lengths) != 1:
+        raise DemoError(f"{source}: episodes have different lengths {sorted(lengths)}; herkit needs fixed-length ones")
+    try:
+        obs = np.stack([e.observations["observation"] for e in episodes]).astype(np.float32)
+        achieved = np.stack([e.observations["achieved_goal"] for e in episodes]).astype(np.float32)
+        desired = np.stack([e.observations["desired_goal"][:-1] for e in episodes]).astype(np.float32)
+    except (KeyError, TypeError, IndexError):
+        raise DemoError(
+            f"{source}: observations are not goal-env dicts (observation, achieved_goal, desired_goal)"
+        ) from None
+    action = np.stack([e.actions for e in episodes]).astype(np.float32)
+    rewards = np.stack([e.rewards for e in episodes]).astype(np.float32)
+    success = np.asarray(
+        [bool(np.asarray(e.infos.get("is_success", [0]))[-1]) if isinstance(e.infos, dict) else False for e in episodes]
+    )
+    epochs = np.asarray(meta.get("herkit_epochs") or [-1] * len(episodes), np.int64)
+    if epochs.shape[0] != len(episodes):
+        raise DemoError(f"{source}: metadata lists {epochs.shape[0]} epochs for {len(episodes)} episodes")
+    metadata = dict(meta.get("herkit_metadata") or {})
+    metadata.setdefault("source", str(source))
+    return DemoSet(
+        env_id=env_id,
+        episodes={"obs": obs, "achieved_goal": achieved, "desired_goal": desired, "action": action},
+        rewards=rewards,
+        success=success,
+        epochs=epochs,
+        metadata=metadata,
+    )
+
+
+# ------------------------------------------------------------- Baselines import
+def load_baselines_npz(path: Path, env_id: str, reward_fn: RewardFn, allow_pickle: bool) -> DemoSet:
+    """Read a Baselines demo file (keys obs, acs, info: lists of per-episode Python objects)."""
+    if not allow_pickle:
+        raise DemoError(
+            f"{path} is an OpenAI Baselines demo file: its observations are pickled Python objects, and "
+            "unpickling can run code hidden in the file. Pass --allow-pickle only if you trust its source."
+        )
+    try:
+        with np.load(path, allow_pickle=True) as data:
+            obs_eps, act_eps = data["obs"], data["acs"]
+            info_eps = data["info"] if "info" in data.files else None
+    except KeyError as exc:
+        raise DemoError(f"{path} is not a Baselines demo file (missing key {exc})") from None
+    except Exception as exc:
+        raise DemoError(f"cannot read {path}: {type(exc).__name__}: {exc}".splitlines()[0]) from None
+    try:
+        obs = np.asarray([[o["observation"] for o in ep] for ep in obs_eps], np.float32)
+        achieved = np.asarray([[o["achieved_goal"] for o in ep] for ep in obs_eps], np.float32)
+        desired = np.asarray([[o["desired_goal"] for o in ep[:-1]] for ep in obs_eps], np.float32)
+        action = np.asarray([list(ep) for ep in act_eps], np.float32)
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise DemoError(f"{path}: unexpected Baselines demo layout ({type(exc).__name__}: {exc})") from None
+    n = action.shape[0]
+    if info_eps is not None:
+        try:
+            success = np.asarray([bool(ep[-1].get("is_success", 0)) for ep in info_eps])
+        except (AttributeError, IndexError, TypeError):
+            success = np.zeros(n, bool)
+    else:
+        success = np.zeros(n, bool)
+    rewards = np.asarray(reward_fn(achieved[:, 1:], desired, None), np.float32).reshape(n, -1)
+    return DemoSet(
+        env_id=env_id,
+        episodes={"obs": obs, "achieved_goal": achieved, "desired_goal": desired, "action": action},
+        rewards=rewards,
+        success=success,
+        epochs=np.full(n, -1, np.int64),
+        metadata={"source": str(path), "imported_from": "openai-baselines npz"},
+    )
+
+
+def load(
+    source: str, allow_pickle: bool = False, env_id: str | None = None, reward_fn: RewardFn | None = None
+) -> DemoSet:
+    """Load demos from a Minari dataset directory or id, or a Baselines .npz (needs env_id, reward_fn)."""
+    path = Path(source)
+    if path.suffix == ".npz":
+        if not path.is_file():
+            raise DemoError(f"no demo file {source}")
+        if env_id is None or reward_fn is None:
+            raise DemoError(f"{source}: a Baselines .npz names no env; give the env id (--env)")
+        demos = load_baselines_npz(path, env_id, reward_fn, allow_pickle)
+    else:
+        demos = load_minari(source)
+    check(demos, source=str(source))
+    return demos
+
+
+def record_from_policy(
+    policy: Policy, episodes: int, seed: int = 0, max_attempts: int | None = None, n_envs: int = 10
+) -> tuple[DemoSet, int]:
+    """Run a policy deterministically on fresh seeds until ``episodes`` successes; return them and the attempts.
+
+    Raises DemoError if ``max_attempts`` (default 20 x episodes) pass first.
+    """
+    from herkit.envs import probe
+    from herkit.evaluate import EVAL_SEED_SALT
+    from herkit.rollout import EnvPool, run_episodes
+
+    spec, reward_fn = probe(policy.env_id)
+    limit = max_attempts if max_attempts is not None else 20 * episodes
+    rng = np.random.default_rng([seed, EVAL_SEED_SALT, 1])
+    kept, attempts = empty(spec), 0
+    with EnvPool(policy.env_id, min(n_envs, episodes)) as pool:
+        while kept.n_episodes < episodes and attempts < limit:
+            batch = run_episodes(pool, spec, policy.act, rng.integers(0, 2**31 - 1, size=pool.n_envs))
+            attempts += pool.n_envs
+            kept = concat(kept, successful(batch, spec.env_id, reward_fn))
+    if kept.n_episodes < episodes:
+        raise DemoError(
+            f"the policy produced {kept.n_episodes} successful episodes in {attempts} attempts, fewer than the "
+            f"{episodes} asked for (raise --max-attempts, or record from a better checkpoint)"
+        )
+    return select(kept, np.arange(kept.n_episodes) < episodes), attempts
