@@ -34,7 +34,7 @@ def main(argv: list[str] | None = None) -> int:
         config = make_config({"env_id": args.env, "buffer_size": args.transitions, "device": "cpu"})
         trainer = Trainer(config, Path(tmp) / "run", echo=lambda s: None)
         buf, rng = trainer.buffer, np.random.default_rng(0)
-        for key, array in buf.data.items():
+        for array in buf.data.values():
             array[:] = rng.standard_normal(array.shape, dtype=np.float32)
         buf.n_stored = buf.capacity
         in_ram = sum(a.nbytes for a in buf.data.values())

@@ -17,7 +17,9 @@ TIMING = {"wall_s", "epoch_s"}
 
 def rows(run_dir):
     with open(run_dir / "progress.csv") as f:
-        return [{k: v for k, v in r.items() if k not in TIMING} for r in csv.DictReader(f)]
+        return [
+            {k: v for k, v in r.items() if k not in TIMING and not k.startswith("time/")} for r in csv.DictReader(f)
+        ]
 
 
 def error_of(capsys, *argv):

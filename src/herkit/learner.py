@@ -9,8 +9,8 @@ it by all-reducing gradients in ``grad_hook`` before each optimiser step.
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
-from contextlib import nullcontext
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,6 +21,19 @@ from herkit import losses
 from herkit.config import AgentConfig, DemoConfig
 from herkit.envs import EnvSpec
 from herkit.networks import Actor, Critics
+
+
+@contextmanager
+def frozen(module: nn.Module) -> Iterator[None]:
+    """Build graphs through ``module`` without gradients for its parameters."""
+    params = [p for p in module.parameters() if p.requires_grad]
+    for p in params:
+        p.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p in params:
+            p.requires_grad_(True)
 
 
 @dataclass(frozen=True)
@@ -96,9 +109,10 @@ class Learner:
         metrics = {"loss/critic": critic_loss.detach(), "q/mean": q.detach()[0].mean()}
         self.updates += 1
         if self.updates % (cfg.policy_delay or 1) == 0:
-            with self._autocast():
+            # Only Q1, and no gradients for the critic's weights: the actor step needs neither.
+            with self._autocast(), frozen(self.critic):
                 action = self.actor(batch.inputs)
-                q_pi = self.critic(batch.inputs, action)[0].float()
+                q_pi = self.critic.q1(batch.inputs, action).float()
             actor_loss = losses.actor_loss(q_pi, action.float(), self.spec.max_action, cfg.action_l2)
             if batch.is_demo is not None and self.demos is not None:
                 actor_loss, demo_metrics = self._with_bc(actor_loss, batch, action.float(), q_pi)
@@ -122,7 +136,7 @@ class Learner:
         mask = None
         if self.demos.q_filter:
             with torch.no_grad(), self._autocast():
-                q_demo = self.critic(batch.inputs[demo], batch.action[demo])[0].float()
+                q_demo = self.critic.q1(batch.inputs[demo], batch.action[demo]).float()
             mask = losses.q_filter_mask(q_demo, q_pi.detach()[demo])
         bc = losses.bc_loss(action[demo], batch.action[demo], mask)
         total = (self.demos.rl_weight or 0.0) * rl_loss + (self.demos.bc_weight or 0.0) * bc

@@ -44,8 +44,8 @@ class EnsembleLinear(nn.Module):
         self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim).uniform_(-bound, bound))
         self.bias = nn.Parameter(torch.zeros(n, 1, out_dim))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return torch.baddbmm(self.bias, x, self.weight)
+    def forward(self, x: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
+        return torch.baddbmm(self.bias[members], x, self.weight[members])
 
 
 class Critics(nn.Module):
@@ -60,9 +60,14 @@ class Critics(nn.Module):
         self.hidden = nn.ModuleList(EnsembleLinear(n, a, b) for a, b in zip(widths[:-1], widths[1:], strict=True))
         self.head = EnsembleLinear(n, hidden_size, 1)
 
-    def forward(self, inputs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def forward(self, inputs: torch.Tensor, action: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
         x = torch.cat([inputs, action / self.max_action], dim=-1)
-        x = x.unsqueeze(0).expand(self.n, *x.shape)
+        n = len(range(self.n)[members])
+        x = x.unsqueeze(0).expand(n, *x.shape)
         for layer in self.hidden:
-            x = torch.relu(layer(x))
-        return self.head(x).squeeze(-1)
+            x = torch.relu(layer(x, members))
+        return self.head(x, members).squeeze(-1)
+
+    def q1(self, inputs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """The first critic only, shape (batch,): what the actor maximises (as in TD3)."""
+        return self(inputs, action, slice(0, 1))[0]

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from herkit.envs import EnvSpec, make_env
+from herkit.timing import Timers
 
 Seeds = Sequence[int] | np.ndarray
 StepResult = tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]
@@ -196,26 +197,34 @@ def run_episodes(
     exploration: Exploration | None = None,
     rng: np.random.Generator | None = None,
     on_step: Callable[[dict[str, np.ndarray]], None] | None = None,
+    timers: Timers | None = None,
 ) -> EpisodeBatch:
-    """Run one episode in every env of the pool, ``spec.horizon`` steps each."""
+    """Run one episode in every env of the pool, ``spec.horizon`` steps each.
+
+    ``timers`` (optional) accumulates seconds under "env" (reset, step) and "policy".
+    """
+    timers = timers if timers is not None else Timers()
     n, horizon = pool.n_envs, spec.horizon
     obs = np.empty((n, horizon + 1, spec.obs_dim), np.float32)
     achieved = np.empty((n, horizon + 1, spec.goal_dim), np.float32)
     desired = np.empty((n, horizon, spec.goal_dim), np.float32)
     actions = np.empty((n, horizon, spec.action_dim), np.float32)
     returns = np.zeros(n, np.float32)
-    o = pool.reset(seeds)
+    with timers("env"):
+        o = pool.reset(seeds)
     obs[:, 0], achieved[:, 0] = o["observation"], o["achieved_goal"]
     success = np.zeros(n, np.float32)
     terminated: np.ndarray
     for t in range(horizon):
         desired[:, t] = o["desired_goal"]
-        a = act(o["observation"], o["desired_goal"])
-        if exploration is not None:
-            assert rng is not None
-            a = exploration(a, rng)
+        with timers("policy"):
+            a = act(o["observation"], o["desired_goal"])
+            if exploration is not None:
+                assert rng is not None
+                a = exploration(a, rng)
         actions[:, t] = a
-        o, reward, terminated, success = pool.step(a)
+        with timers("env"):
+            o, reward, terminated, success = pool.step(a)
         if terminated.any() and t < horizon - 1:
             raise RuntimeError(
                 f"{spec.env_id} terminated an episode at step {t + 1} of {horizon}; herkit needs fixed-length episodes"
@@ -234,12 +243,13 @@ def run_many(
     act: ActFn,
     n_episodes: int,
     rng: np.random.Generator,
+    timers: Timers | None = None,
 ) -> EpisodeBatch:
     """Deterministic episodes in rounds of ``pool.n_envs``; extras of the last round are dropped."""
     batches: list[EpisodeBatch] = []
     while sum(b.success.shape[0] for b in batches) < n_episodes:
         seeds = rng.integers(0, 2**31 - 1, size=pool.n_envs)
-        batches.append(run_episodes(pool, spec, act, seeds))
+        batches.append(run_episodes(pool, spec, act, seeds, timers=timers))
     episodes = {k: np.concatenate([b.episodes[k] for b in batches])[:n_episodes] for k in batches[0].episodes}
     success = np.concatenate([b.success for b in batches])[:n_episodes]
     returns = np.concatenate([b.returns for b in batches])[:n_episodes]

@@ -40,6 +40,7 @@ from herkit.normalizer import InputNormalizer
 from herkit.policy import Policy
 from herkit.replay import ReplayBuffer
 from herkit.rollout import EnvPool, EpisodeBatch, Exploration, WorkerError, run_episodes, run_many
+from herkit.timing import Timers
 
 STREAMS = ("sample", "explore", "env", "test")
 
@@ -165,6 +166,7 @@ class Trainer:
         self.progress = Progress()
         self.accumulator = EpochAccumulator()
         self.stop_signal: int | None = None
+        self.timers = Timers()
         self.buffer_file: str | None = None
         self.recorded = demos.empty(self.spec, self._demo_metadata()) if cfg.demos.record_demos else None
         if resume_state is not None:
@@ -363,16 +365,23 @@ class Trainer:
     def _cycle(self, pool: EnvPool) -> None:
         t = self.config.train
         seeds = self.rngs["env"].integers(0, 2**31 - 1, size=pool.n_envs)
-        batch = run_episodes(pool, self.spec, self.policy.act, seeds, self.exploration, self.rngs["explore"])
-        self.buffer.store(batch.episodes, self.rngs["sample"])
-        self._update_normalizer(batch.episodes)
+        batch = run_episodes(
+            pool, self.spec, self.policy.act, seeds, self.exploration, self.rngs["explore"], timers=self.timers
+        )
+        with self.timers("sample"):
+            self.buffer.store(batch.episodes, self.rngs["sample"])
+            self._update_normalizer(batch.episodes)
         self.progress.env_steps += pool.n_envs * self.spec.horizon
         self.accumulator.add({"train/success_rate": float(batch.success.mean(dtype=np.float64))})
         for _ in range(t.batches_per_cycle):
-            metrics = self.learner.update(self._tensor_batch(*self._sample()))
-            self.accumulator.add(metrics)
-        if self.config.agent.target_update == "cycle":
-            self.learner.update_targets()
+            with self.timers("sample"):
+                tensor_batch = self._tensor_batch(*self._sample())
+            with self.timers("learner"):
+                metrics = self.learner.update(tensor_batch)
+                self.accumulator.add(metrics)
+        with self.timers("learner"):
+            if self.config.agent.target_update == "cycle":
+                self.learner.update_targets()
         losses = {k: self.accumulator.mean(k) for k in ("loss/critic", "loss/actor") if k in self.accumulator.counts}
         bad = {k: v for k, v in losses.items() if not np.isfinite(v)}
         if bad:
@@ -385,7 +394,9 @@ class Trainer:
         n = self.config.train.workers * self.config.train.test_rollouts
         if n == 0:
             return float("nan"), float("nan")
-        result = run_many(pool, self.spec, self.policy.act, n, self.rngs["test"])
+        test_timers = Timers()
+        result = run_many(pool, self.spec, self.policy.act, n, self.rngs["test"], timers=test_timers)
+        self.timers.seconds["test"] += sum(test_timers.seconds.values())
         if self.recorded is not None:
             self._record(result)
         return float(result.success.mean(dtype=np.float64)), float(result.returns.mean(dtype=np.float64))
@@ -417,12 +428,15 @@ class Trainer:
         if self.recorded is not None:
             row["demos/recorded"] = self.recorded.n_episodes
         self.accumulator = EpochAccumulator()
+        # Where the epoch's time went; the checkpoint and log time of an epoch shows in the next row.
+        row.update({f"time/{k}_s": round(v, 3) for k, v in sorted(self.timers.pop().items())})
         self.progress.rows.append(row)
         best = test_success > self.progress.best_success
         if best:
             self.progress.best_success = test_success
-        self.save_checkpoint(best=best)
-        write_progress(self.run_dir / "progress.csv", self.progress.rows)
+        with self.timers("checkpoint"):
+            self.save_checkpoint(best=best)
+            write_progress(self.run_dir / "progress.csv", self.progress.rows)
         return row
 
     def write_run_files(self, argv: list[str] | None = None) -> None:
