@@ -32,35 +32,107 @@ import numpy as np
 import torch
 
 
-def time_herkit(env_id: str, workers: int, cycles: int, seed: int) -> dict[str, Any]:
+def time_herkit(env_id: str, workers: int, cycles: int, seed: int, extra: dict[str, Any]) -> dict[str, Any]:
     from herkit.config import make_config
     from herkit.train import Trainer
 
-    config = make_config(
-        {
-            "env_id": env_id,
-            "workers": workers,
-            "epochs": 1,
-            "cycles": cycles,
-            "seed": seed,
-            "device": "cpu",
-            "save_buffer": False,
-        }
-    )
+    settings = {"env_id": env_id, "workers": workers, "epochs": 1, "cycles": cycles, "seed": seed}
+    config = make_config({**settings, "device": "cpu", "save_buffer": False, **extra})
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(config, Path(tmp) / "run", echo=lambda s: None)
         start = time.perf_counter()
         rows = trainer.run()
         total = time.perf_counter() - start
     row = rows[-1]
+    tag = "".join(f" {k}={v}" for k, v in extra.items())
     return {
-        "name": f"herkit w{workers}",
+        "name": f"herkit w{workers}{tag}",
         "seconds": total,
         "env_steps": int(row["env_steps"]),
         "updates": int(row["updates"]),
         "batch": 256 * workers,
         "test_episodes": 10 * workers,
+        "breakdown_s": {k[5:-2]: v for k, v in row.items() if k.startswith("time/")},
     }
+
+
+def update_flops(
+    obs_dim: int,
+    goal_dim: int,
+    action_dim: int,
+    batch: int,
+    hidden: int = 256,
+    layers: int = 3,
+    n_critics: int = 2,
+    policy_delay: int = 2,
+) -> float:
+    """Matmul FLOPs of one learner update as herkit runs it (2 FLOPs per multiply-add)."""
+
+    def mlp(in_dim: int, out_dim: int) -> float:
+        widths = [in_dim] + [hidden] * layers + [out_dim]
+        return sum(2.0 * batch * a * b for a, b in zip(widths[:-1], widths[1:]))
+
+    in_dim = obs_dim + goal_dim
+    actor, critic = mlp(in_dim, action_dim), mlp(in_dim + action_dim, 1)
+    target = actor + n_critics * critic  # no-grad forwards
+    critic_step = 3 * n_critics * critic  # forward + grads of inputs and weights
+    actor_step = 3 * actor + 2 * critic  # actor fwd + bwd; Q1 forward + input grads (weights frozen)
+    return target + critic_step + actor_step / policy_delay
+
+
+def matmul_gflops(batch: int, dtype: torch.dtype, repeats: int = 200) -> float:
+    """Measured matmul rate at the learner's hidden-layer shape (batch x 256) @ (256 x 256)."""
+    a = torch.randn(batch, 256).to(dtype)
+    w = torch.randn(256, 256).to(dtype)
+    for _ in range(20):
+        a @ w
+    start = time.perf_counter()
+    for _ in range(repeats):
+        a @ w
+    return 2.0 * batch * 256 * 256 * repeats / (time.perf_counter() - start) / 1e9
+
+
+def env_floor(env_id: str, steps: int = 20000) -> dict[str, float]:
+    """Raw mj_step rate and the env-step rate it bounds (mj_step rate / substeps)."""
+    import mujoco
+
+    from herkit.envs import make_env
+
+    env = make_env(env_id)
+    env.reset(seed=0)
+    raw = env.unwrapped
+    model, data = raw.model, raw.data  # type: ignore[attr-defined]
+    start = time.perf_counter()
+    for _ in range(steps):
+        mujoco.mj_step(model, data)
+    rate = steps / (time.perf_counter() - start)
+    substeps = int(getattr(raw, "n_substeps", 20))
+    env.reset(seed=0)
+    start = time.perf_counter()
+    for _ in range(1000):
+        env.step(env.action_space.sample())
+    return {
+        "mj_step_per_s": rate,
+        "substeps": substeps,
+        "env_floor_steps_per_s": rate / substeps,
+        "env_steps_per_s_one_process": 1000 / (time.perf_counter() - start),
+    }
+
+
+def floors(env_id: str, batches: list[int]) -> dict[str, Any]:
+    from herkit.envs import probe
+
+    spec, _ = probe(env_id)
+    out: dict[str, Any] = {"env": env_floor(env_id), "learner": {}}
+    for batch in batches:
+        flops = update_flops(spec.obs_dim, spec.goal_dim, spec.action_dim, batch)
+        entry = {"gflop_per_update": flops / 1e9}
+        for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
+            gflops = matmul_gflops(batch, dtype)
+            entry[f"{name}_gflops"] = gflops
+            entry[f"{name}_floor_ms"] = flops / (gflops * 1e9) * 1e3
+        out["learner"][batch] = entry
+    return out
 
 
 def time_sb3(env_id: str, cycles: int, seed: int) -> dict[str, Any]:
@@ -153,16 +225,33 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cycles", type=int, default=50, help="cycles per timed epoch (paper: 50)")
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--no-sb3", action="store_true", help="time herkit only")
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="extra herkit setting for every herkit run, e.g. --set precision=bf16",
+    )
+    parser.add_argument(
+        "--variants",
+        nargs="+",
+        default=[""],
+        metavar="KEY=VALUE[,KEY=VALUE]",
+        help="herkit variants to time side by side, e.g. --variants '' precision=bf16",
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None, help="where to write the JSON (default benchmarks/results/)")
     args = parser.parse_args(argv)
 
+    base = dict(kv.split("=", 1) for kv in args.set)
+    variants = [dict(kv.split("=", 1) for kv in v.split(",") if kv) for v in args.variants]
     results = []
     for rep in range(args.repeats):
         for workers in args.workers:
-            r = time_herkit(args.env, workers, args.cycles, args.seed + rep)
-            print(f"[{rep + 1}/{args.repeats}] {r['name']}: {r['seconds']:.1f} s", flush=True)
-            results.append(r)
+            for variant in variants:
+                r = time_herkit(args.env, workers, args.cycles, args.seed + rep, {**base, **variant})
+                print(f"[{rep + 1}/{args.repeats}] {r['name']}: {r['seconds']:.1f} s", flush=True)
+                results.append(r)
         if not args.no_sb3:
             r = time_sb3(args.env, args.cycles, args.seed + rep)
             print(f"[{rep + 1}/{args.repeats}] {r['name']}: {r['seconds']:.1f} s", flush=True)
@@ -185,6 +274,45 @@ def main(argv: list[str] | None = None) -> int:
         "SB3 s / s: SB3's epoch time over this one's (a wN epoch does N x the episodes at N x the batch); "
         "samples/s: gradient samples (updates x batch) per second."
     )
+    herkit_rows = [r for r in results if r["name"].startswith("herkit")]
+    print("\nherkit epoch breakdown (s, first repeat):")
+    keys = sorted({k for r in herkit_rows for k in r["breakdown_s"]})
+    print(f"{'contender':<28}" + "".join(f"{k:>10}" for k in keys))
+    seen = set()
+    for r in herkit_rows:
+        if r["name"] in seen:
+            continue
+        seen.add(r["name"])
+        print(f"{r['name']:<28}" + "".join(f"{r['breakdown_s'].get(k, 0.0):10.2f}" for k in keys))
+    fl = floors(args.env, sorted({256 * w for w in args.workers}))
+    env = fl["env"]
+    print(
+        f"\nenv floor: mj_step {env['mj_step_per_s']:,.0f}/s / {env['substeps']} substeps = "
+        f"{env['env_floor_steps_per_s']:,.0f} env steps/s; gymnasium-robotics step: "
+        f"{env['env_steps_per_s_one_process']:,.0f}/s (one process)"
+    )
+    for batch, e in fl["learner"].items():
+        print(
+            f"learner floor, batch {batch}: {e['gflop_per_update']:.2f} GFLOP/update; matmul (B x 256 x 256) "
+            f"fp32 {e['fp32_gflops']:.0f} GFLOP/s -> {e['fp32_floor_ms']:.2f} ms, "
+            f"bf16 {e['bf16_gflops']:.0f} GFLOP/s -> {e['bf16_floor_ms']:.2f} ms"
+        )
+    for t in table:
+        if not t["name"].startswith("herkit"):
+            continue
+        workers = t["batch"] // 256
+        e = fl["learner"][t["batch"]]
+        steps = 5000 * workers
+        bf16 = "precision=bf16" in t["name"]
+        learner_floor = 2000 * e["bf16_floor_ms" if bf16 else "fp32_floor_ms"] / 1e3
+        env_floor_s = (steps + 500 * workers) / env["env_floor_steps_per_s"] / min(workers, torch.get_num_threads())
+        floor = learner_floor + env_floor_s
+        t["floor_epoch_s"] = floor
+        t["over_floor"] = t["epoch_s"] / floor
+        print(
+            f"{t['name']}: epoch {t['epoch_s']:.1f} s vs floor {floor:.1f} s "
+            f"(learner {learner_floor:.1f} + env {env_floor_s:.1f}, serial): {t['over_floor']:.2f}x"
+        )
     out = Path(args.json) if args.json else Path("benchmarks/results") / f"epoch-{time.strftime('%Y%m%d-%H%M%S')}.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     meta = {
@@ -197,7 +325,7 @@ def main(argv: list[str] | None = None) -> int:
         "processor": platform.processor(),
         "python": sys.version.split()[0],
     }
-    out.write_text(json.dumps({"meta": meta, "results": results, "table": table}, indent=2))
+    out.write_text(json.dumps({"meta": meta, "results": results, "table": table, "floors": fl}, indent=2))
     print(f"wrote {out}")
     return 0
 
