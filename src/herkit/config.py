@@ -46,6 +46,7 @@ class EnvConfig:
     env_id: str = _f(
         "FetchReach-v4", "Gymnasium goal-env id (Fetch v4 tasks or any env with the goal-env API)", flag="env"
     )
+    fast_obs: bool = _f(True, "Fetch: observations by cached indices, bitwise equal to the env's own, faster steps")
 
 
 @dataclass(frozen=True)

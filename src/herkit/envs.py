@@ -54,8 +54,12 @@ class EnvSpec:
     horizon: int
 
 
-def make_env(env_id: str, render_mode: str | None = None) -> gym.Env[Any, Any]:
-    """Make an env by id, or raise EnvError naming the Fetch ids or what API is missing."""
+def make_env(env_id: str, render_mode: str | None = None, fast_obs: bool = False) -> gym.Env[Any, Any]:
+    """Make an env by id, or raise EnvError naming the Fetch ids or what API is missing.
+
+    ``fast_obs`` wraps gymnasium-robotics' Fetch envs in :class:`herkit.fast_fetch.FastFetchObservations`
+    (bitwise-equal observations, faster); other envs are returned as they are.
+    """
     register_envs()
     if env_id not in gym.registry:
         close = difflib.get_close_matches(env_id, list(gym.registry), n=1)
@@ -66,6 +70,11 @@ def make_env(env_id: str, render_mode: str | None = None) -> gym.Env[Any, Any]:
     except Exception as exc:  # gym.make raises many kinds for broken installs
         raise EnvError(f"cannot make {env_id}: {type(exc).__name__}: {exc}".splitlines()[0]) from None
     check_goal_env(env, env_id)
+    if fast_obs:
+        from herkit.fast_fetch import FastFetchObservations, supports
+
+        if supports(env):
+            env = FastFetchObservations(env)
     return env
 
 

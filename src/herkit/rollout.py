@@ -35,8 +35,8 @@ def _stack(observations: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
 class _Envs:
     """A list of envs stepped in this process."""
 
-    def __init__(self, env_id: str, n: int) -> None:
-        self.envs = [make_env(env_id) for _ in range(n)]
+    def __init__(self, env_id: str, n: int, fast_obs: bool) -> None:
+        self.envs = [make_env(env_id, fast_obs=fast_obs) for _ in range(n)]
 
     def reset(self, seeds: Seeds) -> dict[str, np.ndarray]:
         return _stack([env.reset(seed=int(s))[0] for env, s in zip(self.envs, seeds, strict=True)])
@@ -54,11 +54,11 @@ class _Envs:
             env.close()
 
 
-def _worker_main(conn: Connection, env_id: str, n: int) -> None:
+def _worker_main(conn: Connection, env_id: str, n: int, fast_obs: bool) -> None:
     # Ctrl-C goes to the whole process group; the parent decides what to do.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        envs = _Envs(env_id, n)
+        envs = _Envs(env_id, n, fast_obs)
         conn.send(("ok", None))
         while True:
             cmd, data = conn.recv()
@@ -79,13 +79,15 @@ def _worker_main(conn: Connection, env_id: str, n: int) -> None:
 class EnvPool:
     """``n_envs`` envs, stepped in this process or split over ``processes`` workers."""
 
-    def __init__(self, env_id: str, n_envs: int, processes: int = 0, timeout_s: float = 120.0) -> None:
+    def __init__(
+        self, env_id: str, n_envs: int, processes: int = 0, timeout_s: float = 120.0, fast_obs: bool = True
+    ) -> None:
         self.env_id, self.n_envs, self.timeout_s = env_id, n_envs, timeout_s
         self.local: _Envs | None = None
         self.procs: list[mp.process.BaseProcess] = []
         self.conns: list[Connection] = []
         if processes <= 0:
-            self.local = _Envs(env_id, n_envs)
+            self.local = _Envs(env_id, n_envs, fast_obs)
             self.splits = [n_envs]
             return
         processes = min(processes, n_envs)
@@ -93,7 +95,7 @@ class EnvPool:
         ctx = mp.get_context("spawn")  # no fork of a process holding torch threads
         for n in self.splits:
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker_main, args=(child, env_id, n), daemon=True)
+            proc = ctx.Process(target=_worker_main, args=(child, env_id, n, fast_obs), daemon=True)
             proc.start()
             child.close()
             self.procs.append(proc)

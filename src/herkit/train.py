@@ -463,7 +463,12 @@ class Trainer:
         try:
             with (
                 self._signals(),
-                EnvPool(self.spec.env_id, n_envs, processes=t.workers if t.workers > 1 else 0) as pool,
+                EnvPool(
+                    self.spec.env_id,
+                    n_envs,
+                    processes=t.workers if t.workers > 1 else 0,
+                    fast_obs=self.config.env.fast_obs,
+                ) as pool,
             ):
                 while self.progress.epoch < t.epochs:
                     epoch_start = time.perf_counter()
