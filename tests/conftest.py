@@ -68,3 +68,12 @@ def tagged_episodes(n: int, horizon: int, goal_dim: int = 3, obs_dim: int = 2, a
     action = np.zeros((n, horizon, action_dim), np.float32)
     action[:, :, 0] = np.arange(horizon)[None, :]
     return {"obs": obs, "achieved_goal": ag, "desired_goal": dg, "action": action}
+
+
+@pytest.fixture(autouse=True)
+def _restore_denormals():
+    """Trainer turns on flush-to-zero for speed (process-wide); keep it from leaking between tests."""
+    yield
+    import torch
+
+    torch.set_flush_denormal(False)
