@@ -94,6 +94,43 @@ def build_parser() -> argparse.ArgumentParser:
         help="which checkpoint of a run directory (default best)",
     )
     ev.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    ev.add_argument("--video", metavar="FILE", help="also render 3 episodes to FILE (.mp4, .gif or .png)")
+
+    pl = sub.add_parser(
+        "plot",
+        help="learning curves of runs or a sweep",
+        description="Test success (or any progress.csv column) per variant: mean with a 95%% "
+        "confidence band across seeds (or median and IQR), one panel per env.",
+    )
+    pl.add_argument("paths", nargs="+", metavar="RUNS_OR_SWEEP", help="run directories, sweep directories or trees")
+    pl.add_argument("-o", "--out", required=True, help="figure file: .png, .svg or .pdf")
+    pl.add_argument("--x", choices=("epoch", "env_steps", "wall"), default="epoch", help="x axis (default epoch)")
+    pl.add_argument("--metric", default="test/success_rate", help="progress.csv column (default test/success_rate)")
+    pl.add_argument("--band", choices=("ci", "iqr"), default="ci", help="ci: mean and 95%% CI; iqr: median and IQR")
+    pl.add_argument("--facet", action="store_true", help="one panel per env (needed when runs span envs)")
+
+    rp = sub.add_parser("report", help="a table per env: final success, epochs to 50%%/90%%, AUC, wall time")
+    rp.add_argument("paths", nargs="+", metavar="RUNS_OR_SWEEP")
+    rp.add_argument("-o", "--out", default=None, help="also write the Markdown to this file")
+    rp.add_argument("--metric", default="test/success_rate")
+
+    sw = sub.add_parser(
+        "sweep",
+        help="run envs x variants x seeds as separate processes (resumable)",
+        description="Run a sweep spec (TOML or YAML): each run a herkit train process, --jobs at a "
+        "time, demo variants after their demonstrators. Run it again to resume.",
+    )
+    sw.add_argument("spec", help="sweep spec file, e.g. experiments/paper-small.toml")
+    sw.add_argument("--jobs", type=int, default=None, help="runs at a time (default: the spec's, else the cores)")
+    sw.add_argument("--out", default=None, help="sweep directory (default: the spec's, else runs/sweeps/NAME)")
+    sw.add_argument("--dry-run", action="store_true", help="list the runs and their dependencies, then exit")
+
+    rd = sub.add_parser("render", help="video of a policy's deterministic episodes (offscreen, headless)")
+    rd.add_argument("path", help="run directory or checkpoint file")
+    rd.add_argument("-o", "--out", required=True, help="output: .mp4, .gif, or .png (first frame)")
+    rd.add_argument("--episodes", type=int, default=3, help="episodes to render (default 3)")
+    rd.add_argument("--checkpoint", choices=("best", "latest"), default="best")
+    rd.add_argument("--seed", type=int, default=0)
 
     dm = sub.add_parser(
         "demos",
@@ -208,10 +245,72 @@ def cmd_eval(args: argparse.Namespace) -> int:
         raise UsageError(f"--episodes must be > 0, got {args.episodes}")
     policy = load_policy(args.path, which=args.checkpoint)
     result = evaluate(policy, args.episodes, seed=args.seed)
+    video = None
+    if args.video:
+        video = _render(policy, Path(args.video), 3, args.seed)
     if args.json:
-        print(json.dumps({**result.to_dict(), "path": str(args.path), "checkpoint": args.checkpoint}))
+        print(json.dumps({**result.to_dict(), "path": str(args.path), "checkpoint": args.checkpoint, "video": video}))
     else:
         print(result.summary())
+    return 0
+
+
+def _render(policy: Any, out: Path, episodes: int, seed: int) -> str:
+    from herkit.render import render_episodes, write_video
+
+    frames, outcomes = render_episodes(policy, episodes, seed)
+    write_video(frames, out)
+    print(f"wrote {out}: {len(frames)} frames, {sum(outcomes)}/{len(outcomes)} episodes successful", file=sys.stderr)
+    return str(out)
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from herkit import results
+
+    runs = results.find_runs(args.paths)
+    data = results.curves(runs, args.metric, args.x, args.band, args.facet)
+    out = results.plot(data, Path(args.out), args.metric, args.x, args.band)
+    groups = ", ".join(f"{env}: {v} (n={c.seeds})" for env, vs in data.items() for v, c in vs.items())
+    print(f"wrote {out} ({groups})")
+    return 0
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from herkit import results
+
+    text = results.report_markdown(results.report(results.find_runs(args.paths), args.metric))
+    print(text)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    from herkit import sweep
+
+    if args.jobs is not None and args.jobs <= 0:
+        raise UsageError(f"--jobs must be > 0, got {args.jobs}")
+    spec = sweep.load(
+        Path(args.spec), Path(args.out) if args.out else None, args.jobs, log=lambda line: print(line, flush=True)
+    )
+    if args.dry_run:
+        for r in spec.runs:
+            after = f" (after {r.teacher.name})" if r.teacher else ""
+            print(f"{r.name} -> {r.out}{after}")
+        return 0
+    print(f"sweep {args.spec}: {len(spec.runs)} runs, {spec.jobs} at a time, in {spec.out}", flush=True)
+    bad = sweep.run(spec)
+    print(f"sweep finished: {len(spec.runs) - bad} of {len(spec.runs)} runs done; summary in {spec.out / 'sweep.json'}")
+    return EXIT_FAULT if bad else 0
+
+
+def cmd_render(args: argparse.Namespace) -> int:
+    from herkit import load_policy
+
+    if args.episodes <= 0:
+        raise UsageError(f"--episodes must be > 0, got {args.episodes}")
+    _render(load_policy(args.path, which=args.checkpoint), Path(args.out), args.episodes, args.seed)
     return 0
 
 
@@ -285,7 +384,10 @@ def main(argv: list[str] | None = None) -> int:
     from herkit.config import ConfigError
     from herkit.demos import DemoError
     from herkit.envs import EnvError
+    from herkit.render import RenderError
+    from herkit.results import ResultsError
     from herkit.rollout import WorkerError
+    from herkit.sweep import SweepError
     from herkit.train import TrainingError
 
     parser = build_parser()
@@ -295,9 +397,26 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_USAGE
     warnings.formatwarning = lambda msg, cat, *a, **k: f"herkit: warning: {msg}\n"  # type: ignore[assignment]
     try:
-        commands = {"train": cmd_train, "eval": cmd_eval, "demos": cmd_demos}
+        commands = {
+            "train": cmd_train,
+            "eval": cmd_eval,
+            "demos": cmd_demos,
+            "plot": cmd_plot,
+            "report": cmd_report,
+            "render": cmd_render,
+            "sweep": cmd_sweep,
+        }
         return commands[args.command](args)
-    except (UsageError, ConfigError, EnvError, CheckpointError, DemoError) as exc:
+    except (
+        UsageError,
+        ConfigError,
+        EnvError,
+        CheckpointError,
+        DemoError,
+        ResultsError,
+        RenderError,
+        SweepError,
+    ) as exc:
         print(f"herkit: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except (TrainingError, WorkerError) as exc:

@@ -1,0 +1,274 @@
+"""Sweeps: envs x variants x seeds as separate ``herkit train`` processes, with demo dependencies.
+
+A spec (TOML or YAML)::
+
+    [sweep]
+    envs = ["FetchPickAndPlace-v4"]
+    seeds = [1, 2]
+    [defaults]            # settings for every run (any herkit train setting)
+    workers = 2
+    epochs = 10
+    [variants.td3]
+    algo = "td3"
+    [variants.td3-demos]  # learns from the td3 run of the same env and seed
+    algo = "td3"
+    demos_from = "td3"
+
+Runs go to ``OUT/ENV/VARIANT/sSEED``. A variant named in some ``demos_from``
+records its demos (``record_demos``), and its students start when it finishes.
+Running the same sweep again skips finished runs and resumes interrupted ones.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import tomllib
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from herkit.config import ConfigError, flatten, make_config
+
+RUN_INFO = "sweep_run.json"
+
+
+class SweepError(ValueError):
+    """A spec mistake: unknown env or setting, a missing or cyclic demo dependency (user-facing)."""
+
+
+@dataclass
+class SweepRun:
+    env_id: str
+    variant: str
+    seed: int
+    out: Path
+    settings: dict[str, Any]
+    teacher: SweepRun | None = None
+    state: str = "queued"  # queued, running, done, failed, skipped
+    message: str = ""
+    started: float | None = None
+    ended: float | None = None
+    process: Any = None
+    resumed: bool = False
+
+    @property
+    def name(self) -> str:
+        return f"{self.env_id}/{self.variant}/s{self.seed}"
+
+    def epochs_done(self) -> int:
+        try:
+            lines = (self.out / "progress.csv").read_text().strip().splitlines()
+        except OSError:
+            return 0
+        return max(0, len(lines) - 1)
+
+    def last_success(self) -> str:
+        try:
+            lines = (self.out / "progress.csv").read_text().strip().splitlines()
+            header, last = lines[0].split(","), lines[-1].split(",")
+            return f"{float(last[header.index('test/success_rate')]):.2f}" if len(lines) > 1 else "-"
+        except (OSError, ValueError, IndexError):
+            return "-"
+
+
+@dataclass
+class Sweep:
+    runs: list[SweepRun]
+    out: Path
+    jobs: int
+    spec_path: Path
+    log: Callable[[str], None] = field(default=print)
+
+    def ready(self, run: SweepRun) -> bool:
+        return run.teacher is None or run.teacher.state == "done"
+
+
+def _read_spec(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise SweepError(f"sweep spec not found: {path}")
+    try:
+        if path.suffix == ".toml":
+            return tomllib.loads(path.read_text())
+        if path.suffix in (".yaml", ".yml"):
+            import yaml
+
+            return yaml.safe_load(path.read_text()) or {}
+    except Exception as exc:
+        raise SweepError(f"cannot parse {path}: {str(exc).splitlines()[0]}") from None
+    raise SweepError(f"sweep spec must be .toml or .yaml: {path}")
+
+
+def target_epochs(settings: dict[str, Any]) -> int:
+    return int(make_config(settings).train.epochs)
+
+
+def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Callable[[str], None] = print) -> Sweep:
+    """Parse and check a spec: every env exists, every setting is known, demo dependencies are acyclic."""
+    from herkit.envs import FETCH_IDS, register_envs
+
+    spec = _read_spec(path)
+    head = spec.get("sweep", {})
+    unknown = set(spec) - {"sweep", "defaults", "variants"}
+    if unknown:
+        raise SweepError(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (use sweep, defaults, variants)")
+    envs, seeds, variants = head.get("envs"), head.get("seeds", [0]), spec.get("variants", {})
+    if not envs or not isinstance(envs, list):
+        raise SweepError(f"{path}: [sweep] needs envs = [...]")
+    if not variants:
+        raise SweepError(f"{path}: no [variants.NAME] tables")
+    register_envs()
+    import gymnasium as gym
+
+    for env in envs:
+        if env not in gym.registry:
+            raise SweepError(f"{path}: unknown env id {env!r}; the Fetch tasks are {', '.join(FETCH_IDS)}")
+    defaults = flatten(spec.get("defaults", {}), source=str(path))
+    teachers = {name: v.get("demos_from") for name, v in variants.items() if v.get("demos_from")}
+    for name, teacher in teachers.items():
+        if teacher not in variants:
+            raise SweepError(f"{path}: variant {name!r} takes demos from unknown variant {teacher!r}")
+    for name in teachers:  # follow demos_from chains; a revisit is a cycle
+        seen, node = [name], teachers.get(name)
+        while node is not None:
+            if node in seen:
+                raise SweepError(f"{path}: demo dependency cycle {' -> '.join([*seen, node])}")
+            seen.append(node)
+            node = teachers.get(node)
+    for name, v in variants.items():
+        try:
+            make_config({**defaults, **flatten({k: x for k, x in v.items() if k != "demos_from"}, source=name)})
+        except ConfigError as exc:
+            raise SweepError(f"{path}: variant {name!r}: {exc}") from None
+    out = out or Path(head.get("out", Path("runs") / "sweeps" / path.stem))
+    runs: dict[tuple[str, str, int], SweepRun] = {}
+    order = sorted(variants, key=lambda n: n in teachers)  # teachers first
+    for env in envs:
+        for seed in seeds:
+            for name in order:
+                v = {k: x for k, x in variants[name].items() if k != "demos_from"}
+                settings = {**defaults, **flatten(v, source=name), "env_id": env, "seed": int(seed)}
+                run = SweepRun(env, name, int(seed), out / env / name / f"s{seed}", settings)
+                if name in teachers.values():
+                    run.settings["record_demos"] = True
+                if name in teachers:
+                    run.teacher = runs[(env, teachers[name], int(seed))]
+                    run.settings["demos"] = str(run.teacher.out / "demos")
+                runs[(env, name, int(seed))] = run
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return Sweep(list(runs.values()), out, jobs or int(head.get("jobs", cores)), path, log)
+
+
+def _command(run: SweepRun, threads: int) -> list[str]:
+    base = [sys.executable, "-m", "herkit", "train"]
+    if (run.out / "checkpoints" / "latest.pt").exists():
+        run.resumed = True
+        return [
+            *base,
+            "--resume",
+            str(run.out),
+            "--epochs",
+            str(target_epochs(run.settings)),
+            "--threads",
+            str(threads),
+        ]
+    config = run.out / "sweep_config.toml"
+    lines = [f"{k} = {json.dumps(v)}" for k, v in run.settings.items() if v is not None]
+    config.write_text("\n".join(lines) + "\n")
+    return [*base, "--config", str(config), "--out", str(run.out), "--threads", str(threads)]
+
+
+def _start(run: SweepRun, threads: int) -> None:
+    run.out.mkdir(parents=True, exist_ok=True)
+    (run.out / RUN_INFO).write_text(json.dumps({"variant": run.variant, "env_id": run.env_id, "seed": run.seed}))
+    log = open(run.out / "sweep.log", "a")  # noqa: SIM115 (closed when the run ends)
+    run.process = subprocess.Popen(_command(run, threads), stdout=log, stderr=subprocess.STDOUT)
+    run.process.log = log
+    run.state, run.started = "running", time.time()
+
+
+def _finish(run: SweepRun, code: int) -> None:
+    run.process.log.close()
+    run.ended = time.time()
+    if code == 0:
+        run.state = "done"
+    else:
+        run.state = "failed"
+        try:
+            tail = (run.out / "sweep.log").read_text().strip().splitlines()
+            run.message = next((line for line in reversed(tail) if "error" in line.lower()), tail[-1] if tail else "")
+        except OSError:
+            run.message = ""
+        run.message = run.message or f"exit status {code}"
+
+
+def status_line(sweep: Sweep) -> str:
+    counts = {s: sum(r.state == s for r in sweep.runs) for s in ("done", "running", "queued", "failed", "skipped")}
+    running = " | ".join(
+        f"{r.name}: epoch {r.epochs_done()}/{target_epochs(r.settings)} ({r.last_success()})"
+        for r in sweep.runs
+        if r.state == "running"
+    )
+    head = f"sweep: {counts['done']} done, {counts['running']} running, {counts['queued']} queued"
+    if counts["failed"] or counts["skipped"]:
+        head += f", {counts['failed']} failed, {counts['skipped']} skipped"
+    return head + (f" | {running}" if running else "")
+
+
+def run(sweep: Sweep, poll_s: float = 1.0) -> int:
+    """Run every queued run, at most ``jobs`` at a time; returns the number of failed or skipped runs."""
+    for r in sweep.runs:
+        if r.epochs_done() >= target_epochs(r.settings):
+            r.state, r.message = "done", "finished earlier"
+    done_before = sum(r.state == "done" for r in sweep.runs)
+    if done_before:
+        sweep.log(f"skipping {done_before} finished run(s)")
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    threads = max(1, cores // max(1, sweep.jobs))  # never oversubscribe the cores
+    last = ""
+    while any(r.state in ("queued", "running") for r in sweep.runs):
+        for r in sweep.runs:
+            if r.state == "running" and r.process.poll() is not None:
+                _finish(r, r.process.returncode)
+                sweep.log(f"{r.name}: {r.state}{': ' + r.message if r.message else ''}")
+            if r.state == "queued" and r.teacher is not None and r.teacher.state in ("failed", "skipped"):
+                r.state, r.message = "skipped", f"its demonstrator {r.teacher.name} {r.teacher.state}"
+                sweep.log(f"{r.name}: skipped ({r.message})")
+            elif r.state == "queued" and r.teacher is not None and r.teacher.state == "done":
+                if not (r.teacher.out / "demos").exists():
+                    r.state = "skipped"
+                    r.message = f"its demonstrator {r.teacher.name} recorded no successful test episodes"
+                    sweep.log(f"{r.name}: skipped ({r.message})")
+        for r in sweep.runs:
+            if sum(x.state == "running" for x in sweep.runs) >= sweep.jobs:
+                break
+            if r.state == "queued" and sweep.ready(r):
+                _start(r, threads)
+                sweep.log(f"{r.name}: {'resumed' if r.resumed else 'started'}")
+        line = status_line(sweep)
+        if line != last:
+            sweep.log(line)
+            last = line
+        time.sleep(poll_s)
+    summary = {
+        r.name: {
+            "env_id": r.env_id,
+            "variant": r.variant,
+            "seed": r.seed,
+            "out": str(r.out),
+            "state": r.state,
+            "message": r.message,
+            "started": r.started,
+            "ended": r.ended,
+            "resumed": r.resumed,
+            "teacher": r.teacher.name if r.teacher else None,
+        }
+        for r in sweep.runs
+    }
+    sweep.out.mkdir(parents=True, exist_ok=True)
+    (sweep.out / "sweep.json").write_text(json.dumps({"spec": str(sweep.spec_path), "runs": summary}, indent=1))
+    return sum(r.state in ("failed", "skipped") for r in sweep.runs)

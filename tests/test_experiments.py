@@ -1,0 +1,171 @@
+"""Sweeps, figures, reports and videos."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from herkit import results, sweep
+from herkit.cli import main
+from tests.conftest import QUICK, run_herkit
+
+
+def fake_run(root, env, algo, seed, success, demos=None, wall=10.0):
+    run = root / f"{env}-{algo}-{seed}{'-demos' if demos else ''}"
+    run.mkdir(parents=True)
+    config = {"env": {"env_id": env}, "agent": {"algo": algo}, "train": {"seed": seed}, "demos": {"demos": demos}}
+    (run / "config.json").write_text(json.dumps({"config": config}))
+    lines = ["epoch,env_steps,wall_s,test/success_rate,loss/critic"]
+    for i, s in enumerate(success, 1):
+        lines.append(f"{i},{i * 1000},{i * wall},{s},0.1")
+    (run / "progress.csv").write_text("\n".join(lines) + "\n")
+    return run
+
+
+def test_curves_and_report_numbers_exactly(tmp_path):
+    fake_run(tmp_path, "FetchPush-v4", "td3", 1, [0.2, 0.6, 1.0])
+    fake_run(tmp_path, "FetchPush-v4", "td3", 2, [0.0, 0.4, 0.8])
+    fake_run(tmp_path, "FetchPush-v4", "ddpg", 1, [0.1, 0.2, 0.3], wall=20.0)
+    runs = results.find_runs([tmp_path])
+    data = results.curves(runs)
+    td3 = data["FetchPush-v4"]["TD3+HER"]
+    assert td3.seeds == 2 and td3.x == [1.0, 2.0, 3.0]
+    assert np.allclose(td3.center, [0.1, 0.5, 0.9])
+    half = 12.706 * 0.1 * math.sqrt(2) / math.sqrt(2)  # t(0.975, 1) * sd / sqrt(n), sd = 0.1414
+    assert np.allclose(np.asarray(td3.high) - np.asarray(td3.center), half)
+    iqr = results.curves(runs, band="iqr")["FetchPush-v4"]["TD3+HER"]
+    assert np.allclose(iqr.center, [0.1, 0.5, 0.9]) and np.allclose(iqr.low, [0.05, 0.45, 0.85])
+    rows = {r.variant: r for r in results.report(runs)}
+    t = rows["TD3+HER"]
+    assert t.seeds == 2 and t.final_success == pytest.approx(0.9)
+    assert t.final_ci_low == pytest.approx(0.9 - half) and t.final_ci_high == pytest.approx(0.9 + half)
+    assert (t.first_epoch_50, t.first_epoch_90) == (2, 3)
+    assert t.auc == pytest.approx(0.5) and t.wall_s == 30.0 and t.env_steps == 3000
+    d = rows["DDPG+HER"]
+    assert (d.first_epoch_50, d.first_epoch_90, d.wall_s) == (None, None, 60.0)
+    md = results.report_markdown(results.report(runs))
+    assert "| TD3+HER | 2 | 0.900 [" in md and "| DDPG+HER | 1 | 0.300 | - | - | 0.200 | 60 |" in md
+
+
+def test_plot_file_and_data(tmp_path):
+    fake_run(tmp_path, "FetchPush-v4", "td3", 1, [0.2, 0.6])
+    fake_run(tmp_path, "FetchPush-v4", "td3", 1, [0.1, 0.2], demos="x")
+    fake_run(tmp_path, "FetchSlide-v4", "td3", 1, [0.0, 0.1])
+    out = tmp_path / "fig.png"
+    assert main(["plot", str(tmp_path), "-o", str(out), "--facet", "--x", "env_steps"]) == 0
+    assert out.stat().st_size > 10_000
+    data = results.curves(results.find_runs([tmp_path]), x="env_steps", facet=True)
+    assert set(data) == {"FetchPush-v4", "FetchSlide-v4"}
+    assert data["FetchPush-v4"]["TD3+HER+demos"].center == [0.1, 0.2]
+    assert data["FetchPush-v4"]["TD3+HER"].x == [1000.0, 2000.0]
+    loss = results.curves(results.find_runs([tmp_path / "FetchSlide-v4-td3-1"]), metric="loss/critic")
+    assert loss["FetchSlide-v4"]["TD3+HER"].center == [0.1, 0.1]
+
+
+def test_plot_errors(tmp_path, capsys):
+    fake_run(tmp_path, "FetchPush-v4", "td3", 1, [0.2])
+    fake_run(tmp_path, "FetchSlide-v4", "td3", 1, [0.2])
+    assert main(["plot", str(tmp_path), "-o", str(tmp_path / "f.png")]) == 2
+    assert "runs of different envs (FetchPush-v4, FetchSlide-v4) in one plot; pass --facet" in capsys.readouterr().err
+    assert main(["plot", str(tmp_path), "-o", str(tmp_path / "f.png"), "--facet", "--metric", "nope"]) == 2
+    assert "no column 'nope'" in capsys.readouterr().err
+    assert main(["report", str(tmp_path / "missing")]) == 2
+    assert "no such run or sweep directory" in capsys.readouterr().err
+
+
+def test_render_frame_count_and_motion(tmp_path):
+    run = tmp_path / "run"
+    assert run_herkit("train", *QUICK, "--epochs", "1", "--out", str(run)).returncode == 0
+    from herkit import load_policy
+    from herkit.render import render_episodes, write_video
+
+    frames, outcomes = render_episodes(load_policy(run), episodes=2)
+    assert len(frames) == 2 * 50 and len(outcomes) == 2
+    assert frames[0].shape == (480, 480, 3) and frames[0].dtype == np.uint8
+    assert not all(np.array_equal(frames[0], f) for f in frames[1:])  # the robot moves
+    import imageio.v2 as imageio
+
+    mp4 = write_video(frames, tmp_path / "v.mp4")
+    assert imageio.get_reader(mp4).count_frames() == 100
+    gif = write_video(frames, tmp_path / "v.gif")
+    assert len(imageio.mimread(gif)) == 100
+
+
+def spec_file(tmp_path, body):
+    path = tmp_path / "spec.toml"
+    path.write_text(body)
+    return path
+
+
+QUICK_DEFAULTS = """
+[defaults]
+cycles = 2
+batches_per_cycle = 5
+test_rollouts = 2
+hidden_size = 32
+buffer_size = 5000
+device = "cpu"
+epochs = 1
+"""
+
+
+def test_sweep_spec_errors(tmp_path):
+    bad_env = spec_file(tmp_path, '[sweep]\nenvs = ["FetchNope-v4"]\n[variants.a]\nalgo = "td3"\n')
+    with pytest.raises(sweep.SweepError, match="unknown env id 'FetchNope-v4'"):
+        sweep.load(bad_env)
+    bad_key = spec_file(tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\nalgoo = "td3"\n')
+    with pytest.raises(sweep.SweepError, match="variant 'a': unknown config key 'algoo'"):
+        sweep.load(bad_key)
+    cycle = spec_file(
+        tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\ndemos_from = "b"\n[variants.b]\ndemos_from = "a"\n'
+    )
+    with pytest.raises(sweep.SweepError, match="demo dependency cycle a -> b -> a"):
+        sweep.load(cycle)
+    missing = spec_file(tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\ndemos_from = "z"\n')
+    with pytest.raises(sweep.SweepError, match="takes demos from unknown variant 'z'"):
+        sweep.load(missing)
+
+
+def test_sweep_dependencies_jobs_failures_and_resume(tmp_path):
+    body = (
+        '[sweep]\nenvs = ["FetchReach-v4"]\nseeds = [1, 2]\n'
+        + QUICK_DEFAULTS
+        + (
+            '[variants.td3]\nalgo = "td3"\ncycles = 10\nbatches_per_cycle = 40\nhidden_size = 256\ntest_rollouts = 10\n'
+            '[variants.td3-demos]\nalgo = "td3"\ndemos_from = "td3"\n'
+            '[variants.broken]\nalgo = "td3"\ncritic_lr = 1e30\nactor_lr = 1e30\nepochs = 20\n'
+        )
+    )
+    spec = spec_file(tmp_path, body)
+    lines = []
+    s = sweep.load(spec, tmp_path / "out", jobs=2, log=lines.append)
+    assert len(s.runs) == 6
+    bad = sweep.run(s, poll_s=0.2)
+    state = {r.name: r for r in s.runs}
+    assert bad == 2  # the two broken runs
+    assert all(state[f"FetchReach-v4/broken/s{k}"].state == "failed" for k in (1, 2))
+    assert "non-finite" in state["FetchReach-v4/broken/s1"].message
+    for seed in (1, 2):
+        teacher, student = state[f"FetchReach-v4/td3/s{seed}"], state[f"FetchReach-v4/td3-demos/s{seed}"]
+        assert teacher.state == student.state == "done"
+        assert student.started >= teacher.ended  # dependency respected
+        assert (teacher.out / "demos").exists()
+    spans = [(r.started, r.ended) for r in s.runs]
+    for t0, _ in spans:  # at most --jobs runs at any start time
+        assert sum(a <= t0 < b for a, b in spans) <= 2
+    assert any(line.startswith("sweep: ") and "running" in line for line in lines)
+    report = results.report(results.find_runs([tmp_path / "out"]))
+    assert {r.variant for r in report} >= {"td3", "td3-demos"}
+    # run again: finished runs are skipped; with more epochs they resume from their checkpoints
+    again = sweep.load(spec, tmp_path / "out", jobs=2, log=lines.append)
+    for r in again.runs:
+        if r.variant == "broken":
+            r.state = "skipped"
+    sweep.run(again, poll_s=0.2)
+    assert all(r.message == "finished earlier" for r in again.runs if r.variant != "broken")
+    spec.write_text(body.replace("epochs = 1\n", "epochs = 2\n", 1))
+    longer = sweep.load(spec, tmp_path / "out", jobs=2, log=lines.append)
+    longer.runs = [r for r in longer.runs if r.variant == "td3"]
+    assert sweep.run(longer, poll_s=0.2) == 0
+    assert all(r.resumed and r.epochs_done() == 2 for r in longer.runs)
