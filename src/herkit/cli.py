@@ -50,6 +50,19 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
                 group.add_argument(flag, dest=f.name, default=argparse.SUPPRESS, metavar=f.name.upper(), help=help_text)
 
 
+def _policy_args(parser: argparse.ArgumentParser, episodes: int, episodes_help: str) -> None:
+    """The arguments of every command that runs a trained policy: where it is and which episodes."""
+    parser.add_argument("path", help="run directory or checkpoint file")
+    parser.add_argument("--episodes", type=int, default=episodes, help=f"{episodes_help} (default {episodes})")
+    parser.add_argument(
+        "--checkpoint",
+        choices=("best", "latest"),
+        default="best",
+        help="which checkpoint of a run directory (default best)",
+    )
+    parser.add_argument("--seed", type=int, default=0, help="seed of the episodes (default 0)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="herkit",
@@ -84,15 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run deterministic episodes of a run's policy and print the success rate "
         "with a 95%% (Wilson) confidence interval.",
     )
-    ev.add_argument("path", help="run directory or checkpoint file")
-    ev.add_argument("--episodes", type=int, default=50, help="episodes to run (default 50)")
-    ev.add_argument("--seed", type=int, default=0, help="seed of the evaluation episodes (default 0)")
-    ev.add_argument(
-        "--checkpoint",
-        choices=("best", "latest"),
-        default="best",
-        help="which checkpoint of a run directory (default best)",
-    )
+    _policy_args(ev, episodes=50, episodes_help="episodes to run")
     ev.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     ev.add_argument("--video", metavar="FILE", help="also render 3 episodes to FILE (.mp4, .gif or .png)")
 
@@ -126,11 +131,8 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--dry-run", action="store_true", help="list the runs and their dependencies, then exit")
 
     rd = sub.add_parser("render", help="video of a policy's deterministic episodes (offscreen, headless)")
-    rd.add_argument("path", help="run directory or checkpoint file")
+    _policy_args(rd, episodes=3, episodes_help="episodes to render")
     rd.add_argument("-o", "--out", required=True, help="output: .mp4, .gif, or .png (first frame)")
-    rd.add_argument("--episodes", type=int, default=3, help="episodes to render (default 3)")
-    rd.add_argument("--checkpoint", choices=("best", "latest"), default="best")
-    rd.add_argument("--seed", type=int, default=0)
 
     dm = sub.add_parser(
         "demos",
@@ -144,10 +146,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run a run's (or checkpoint's) policy deterministically on fresh seeds and "
         "keep N successful episodes as a Minari dataset.",
     )
-    rec.add_argument("path", help="run directory or checkpoint file")
-    rec.add_argument("--episodes", type=int, default=100, help="successful episodes to keep (default 100)")
-    rec.add_argument("--checkpoint", choices=("best", "latest"), default="best", help="default best")
-    rec.add_argument("--seed", type=int, default=0, help="seed of the recording episodes (default 0)")
+    _policy_args(rec, episodes=100, episodes_help="successful episodes to keep")
     rec.add_argument(
         "--max-attempts", type=int, default=None, help="give up after this many episodes (default 20 x --episodes)"
     )
