@@ -1,0 +1,118 @@
+"""Time one learner update (TD3 or DDPG, paper networks) on random data: device, precision, batch.
+
+    python benchmarks/update_bench.py                          # cpu, fp32 and bf16, batch 256 and 1024
+    python benchmarks/update_bench.py --device cuda --precision fp32 bf16 --batch 256 1024
+    python benchmarks/update_bench.py --threads 1 --json out.json
+
+Prints ms per update with the spread over repeats, alternating the configurations
+(the machine is noisy), and writes JSON. On CUDA it synchronises around each timed block.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from herkit.config import make_config, resolve
+from herkit.envs import EnvSpec
+from herkit.learner import Learner, TensorBatch
+
+PUSH = EnvSpec("FetchPush-v4", obs_dim=25, goal_dim=3, action_dim=4, max_action=1.0, horizon=50)
+
+
+def random_batch(batch: int, device: torch.device, demo_rows: int = 0) -> TensorBatch:
+    g = torch.Generator().manual_seed(0)
+    is_demo = None
+    if demo_rows:
+        is_demo = torch.zeros(batch, dtype=torch.bool)
+        is_demo[batch - demo_rows :] = True
+    return TensorBatch(
+        inputs=torch.randn(batch, 28, generator=g).to(device),
+        next_inputs=torch.randn(batch, 28, generator=g).to(device),
+        action=(torch.rand(batch, 4, generator=g) * 2 - 1).to(device),
+        reward=(-torch.randint(0, 2, (batch,), generator=g).float()).to(device),
+        is_demo=is_demo.to(device) if is_demo is not None else None,
+    )
+
+
+def time_updates(learner: Learner, batch: TensorBatch, n: int, device: torch.device) -> float:
+    def sync() -> None:
+        if device.type == "cuda":
+            torch.cuda.synchronize()
+
+    sync()
+    start = time.perf_counter()
+    for _ in range(n):
+        learner.update(batch)
+    sync()
+    return (time.perf_counter() - start) / n * 1e3
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--algo", default="td3", choices=("td3", "ddpg"))
+    parser.add_argument("--precision", nargs="+", default=["fp32", "bf16"])
+    parser.add_argument("--batch", type=int, nargs="+", default=[256, 1024])
+    parser.add_argument("--updates", type=int, default=100, help="updates per timed block")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--demos", action="store_true", help="half of each batch demo rows (BC + Q-filter)")
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    torch.set_flush_denormal(True)
+    device = torch.device(args.device)
+    cases = [(p, b) for b in args.batch for p in args.precision]
+    learners, batches = {}, {}
+    for precision, batch in cases:
+        overrides = {"algo": args.algo, "precision": precision, **({"demos": "x"} if args.demos else {})}
+        cfg = resolve(make_config(overrides), PUSH.horizon)
+        learners[(precision, batch)] = Learner(PUSH, cfg.agent, device, seed=0, demos=cfg.demos if args.demos else None)
+        batches[(precision, batch)] = random_batch(batch, device, batch // 2 if args.demos else 0)
+        time_updates(learners[(precision, batch)], batches[(precision, batch)], 20, device)  # warm-up
+    times: dict[tuple[str, int], list[float]] = {c: [] for c in cases}
+    for _ in range(args.repeats):
+        for case in cases:
+            times[case].append(time_updates(learners[case], batches[case], args.updates, device))
+    print(
+        f"{args.algo} update on {device} ({torch.get_num_threads()} threads), ms per update, median of "
+        f"{args.repeats} x {args.updates}{' (half demo rows)' if args.demos else ''}"
+    )
+    rows = []
+    for (precision, batch), ms in times.items():
+        row = {
+            "precision": precision,
+            "batch": batch,
+            "median_ms": statistics.median(ms),
+            "min_ms": min(ms),
+            "max_ms": max(ms),
+        }
+        rows.append(row)
+        print(
+            f"  {precision:<5} batch {batch:>5}: {row['median_ms']:7.2f} ms  (min {row['min_ms']:.2f}, "
+            f"max {row['max_ms']:.2f})"
+        )
+    if args.json:
+        meta = {
+            "device": str(device),
+            "threads": torch.get_num_threads(),
+            "torch": torch.__version__,
+            "algo": args.algo,
+            "demos": args.demos,
+        }
+        if device.type == "cuda":
+            meta["gpu"] = torch.cuda.get_device_name(device)
+        Path(args.json).write_text(json.dumps({"meta": meta, "rows": rows}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
