@@ -2,8 +2,8 @@
 
 A *run* is a directory with ``progress.csv`` and ``config.json``. Runs are
 grouped by env and *variant* (the sweep's variant name when a sweep made the
-run, else ``ALGO+HER`` with ``+demos`` when it trained on demos); seeds of one
-variant are aggregated epoch by epoch.
+run, else ``ALGO+HER``, with ``+demos`` when it trained on demos and the worker
+count when above 1); seeds of one variant are aggregated epoch by epoch.
 """
 
 from __future__ import annotations
@@ -75,7 +75,9 @@ def variant_of(meta: dict[str, Any]) -> str:
         return str(meta["variant"])
     config = meta.get("config", {})
     name = f"{config.get('agent', {}).get('algo', '?').upper()}+HER"
-    return name + ("+demos" if config.get("demos", {}).get("demos") else "")
+    name += "+demos" if config.get("demos", {}).get("demos") else ""
+    workers = int(config.get("train", {}).get("workers", 1))
+    return name + (f" ({workers} workers)" if workers > 1 else "")
 
 
 def find_runs(paths: list[str | Path]) -> list[Run]:
