@@ -215,3 +215,17 @@ def test_killed_rollout_worker_ends_run_with_checkpoint_and_resumes_exactly(tmp_
     r = run_herkit("train", "--resume", str(run))
     assert r.returncode == 0, r.stderr
     assert rows(run) == rows(reference)
+
+
+def test_overlap_is_deterministic_and_resumes_exactly_from_epoch_ends(tmp_path):
+    """--overlap: workers step the next cycle while the learner trains; nothing is in flight at epoch ends."""
+    args = (*QUICK, "--overlap", "--seed", "3")
+    for name, epochs in (("a", "3"), ("b", "2")):
+        r = run_herkit("train", *args, "--epochs", epochs, "--out", str(tmp_path / name))
+        assert r.returncode == 0, r.stderr
+    r = run_herkit("train", "--resume", str(tmp_path / "b"), "--epochs", "3")
+    assert r.returncode == 0, r.stderr
+    assert rows(tmp_path / "a") == rows(tmp_path / "b") and len(rows(tmp_path / "a")) == 3
+    plain = tmp_path / "plain"
+    assert run_herkit("train", *QUICK, "--seed", "3", "--epochs", "1", "--out", str(plain)).returncode == 0
+    assert rows(plain)[0] != rows(tmp_path / "a")[0]  # the data flow differs from the default

@@ -101,6 +101,9 @@ class TrainConfig:
     random_eps: float = _f(0.3, "probability of a uniformly random action in training rollouts")
     noise_eps: float = _f(0.2, "std of Gaussian action noise (x max_action) in training rollouts")
     workers: int = _f(1, "paper's MPI workers: N x episodes per cycle, N x test episodes, batch N x batch_size")
+    overlap: bool = _f(
+        False, "worker processes step the next cycle's episodes while the learner trains (policy one cycle old)"
+    )
     seed: int = _f(0, "random seed (networks, sampling, env resets)")
     device: str = _f("auto", "learner device: auto | cpu | cuda", choices=DEVICES)
     threads: int | None = _f(None, "torch CPU threads for the learner (default: all cores)")

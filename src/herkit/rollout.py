@@ -12,7 +12,7 @@ import signal
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -32,11 +32,22 @@ def _stack(observations: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
     return {k: np.stack([np.asarray(o[k], np.float32) for o in observations]) for k in observations[0]}
 
 
+class Stepper(Protocol):
+    """What run_episodes needs: a batch of envs reset and stepped in lock-step."""
+
+    n_envs: int
+
+    def reset(self, seeds: Seeds) -> dict[str, np.ndarray]: ...
+
+    def step(self, actions: np.ndarray) -> StepResult: ...
+
+
 class _Envs:
     """A list of envs stepped in this process."""
 
     def __init__(self, env_id: str, n: int, fast_obs: bool) -> None:
         self.envs = [make_env(env_id, fast_obs=fast_obs) for _ in range(n)]
+        self.n_envs = n
 
     def reset(self, seeds: Seeds) -> dict[str, np.ndarray]:
         return _stack([env.reset(seed=int(s))[0] for env, s in zip(self.envs, seeds, strict=True)])
@@ -54,11 +65,37 @@ class _Envs:
             env.close()
 
 
+def _map_tensors(state: Any, fn: Callable[[Any], Any], kind: type) -> Any:
+    if isinstance(state, dict):
+        return {k: _map_tensors(v, fn, kind) for k, v in state.items()}
+    return fn(state) if isinstance(state, kind) else state
+
+
+def _collect_in_worker(envs: _Envs, cache: dict[str, Any], data: tuple[Any, ...]) -> EpisodeBatch:
+    """Run exploring episodes with the policy the parent sent (the ``overlap`` mode)."""
+    import torch
+
+    from herkit.envs import env_spec
+    from herkit.policy import Policy
+
+    arrays, seeds, explore_seed, exploration = data
+    policy_state = _map_tensors(arrays, torch.from_numpy, np.ndarray)
+    if "policy" not in cache:
+        torch.set_num_threads(1)  # the learner has the other cores
+        cache["policy"] = Policy.from_state_dict(policy_state)
+        cache["spec"] = env_spec(envs.envs[0])
+    policy = cache["policy"]
+    policy.actor.load_state_dict(policy_state["actor"])
+    policy.normalizer.load_state_dict(policy_state["normalizer"])
+    return run_episodes(envs, cache["spec"], policy.act, seeds, exploration, np.random.default_rng(explore_seed))
+
+
 def _worker_main(conn: Connection, env_id: str, n: int, fast_obs: bool) -> None:
     # Ctrl-C goes to the whole process group; the parent decides what to do.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         envs = _Envs(env_id, n, fast_obs)
+        cache: dict[str, Any] = {}
         conn.send(("ok", None))
         while True:
             cmd, data = conn.recv()
@@ -66,6 +103,8 @@ def _worker_main(conn: Connection, env_id: str, n: int, fast_obs: bool) -> None:
                 conn.send(("ok", envs.reset(data)))
             elif cmd == "step":
                 conn.send(("ok", envs.step(data)))
+            elif cmd == "collect":
+                conn.send(("ok", _collect_in_worker(envs, cache, data)))
             elif cmd == "close":
                 envs.close()
                 conn.send(("ok", None))
@@ -131,6 +170,33 @@ class EnvPool:
                 pass  # _receive names the dead worker
         return [self._receive(i) for i in range(len(self.conns))]
 
+    def collect_start(
+        self, policy_state: dict[str, Any], seeds: np.ndarray, explore_seeds: np.ndarray, exploration: Exploration
+    ) -> None:
+        """Start one exploring episode per env in the workers, acting with ``policy_state``; returns at once."""
+        if not self.conns:
+            raise RuntimeError("collect_start needs worker processes (processes > 0)")
+        import torch
+
+        # Plain arrays, not tensors: torch pickles tensors for multiprocessing through shared memory,
+        # and the learner would then change the weights under the workers' feet.
+        arrays = _map_tensors(policy_state, lambda t: t.detach().cpu().numpy().copy(), torch.Tensor)
+        offsets = np.cumsum([0, *self.splits])
+        for i, conn in enumerate(self.conns):
+            part = seeds[offsets[i] : offsets[i + 1]]
+            try:
+                conn.send(("collect", (arrays, part, int(explore_seeds[i]), exploration)))
+            except (BrokenPipeError, ConnectionResetError):
+                pass  # collect_wait names the dead worker
+
+    def collect_wait(self) -> EpisodeBatch:
+        """The episodes started by :meth:`collect_start`, in env order."""
+        parts: list[EpisodeBatch] = [self._receive(i) for i in range(len(self.conns))]
+        episodes = {k: np.concatenate([p.episodes[k] for p in parts]) for k in parts[0].episodes}
+        return EpisodeBatch(
+            episodes, np.concatenate([p.success for p in parts]), np.concatenate([p.returns for p in parts])
+        )
+
     def reset(self, seeds: Seeds) -> dict[str, np.ndarray]:
         if self.local is not None:
             return self.local.reset(seeds)
@@ -192,7 +258,7 @@ class EpisodeBatch:
 
 
 def run_episodes(
-    pool: EnvPool,
+    pool: Stepper,
     spec: EnvSpec,
     act: ActFn,
     seeds: Seeds,

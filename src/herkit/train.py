@@ -166,6 +166,7 @@ class Trainer:
         self.progress = Progress()
         self.accumulator = EpochAccumulator()
         self.stop_signal: int | None = None
+        self.pending_rngs: dict[str, Any] | None = None  # RNG states before an overlapped collection
         self.timers = Timers()
         self.buffer_file: str | None = None
         self.recorded = demos.empty(self.spec, self._demo_metadata()) if cfg.demos.record_demos else None
@@ -362,12 +363,41 @@ class Trainer:
         )
         self.normalizer.update(tr.obs, tr.goal)
 
+    def _collect(self, pool: EnvPool) -> EpisodeBatch:
+        """This cycle's exploring episodes: stepped now, or (overlap) those started last cycle."""
+        if not self.config.train.overlap:
+            seeds = self.rngs["env"].integers(0, 2**31 - 1, size=pool.n_envs)
+            return run_episodes(
+                pool, self.spec, self.policy.act, seeds, self.exploration, self.rngs["explore"], timers=self.timers
+            )
+        if self.pending_rngs is None:  # nothing in flight: the first cycle of an epoch
+            self._start_collect(pool)
+        with self.timers("env"):
+            batch = pool.collect_wait()
+        self.pending_rngs = None
+        return batch
+
+    def _start_collect(self, pool: EnvPool) -> None:
+        """Overlap: the workers step the next cycle's episodes with the current policy while the learner trains."""
+        self.pending_rngs = {name: rng.bit_generator.state for name, rng in self.rngs.items()}
+        seeds = self.rngs["env"].integers(0, 2**31 - 1, size=pool.n_envs)
+        explore_seeds = self.rngs["explore"].integers(0, 2**31 - 1, size=len(pool.procs))
+        pool.collect_start(self.policy.state_dict(), seeds, explore_seeds, self.exploration)
+
+    def _drop_pending(self, pool: EnvPool) -> None:
+        """Wait out an overlapped collection and forget it, as if it never started (before a checkpoint)."""
+        if self.pending_rngs is not None:
+            pool.collect_wait()
+            for name, rng in self.rngs.items():
+                rng.bit_generator.state = self.pending_rngs[name]
+            self.pending_rngs = None
+
     def _cycle(self, pool: EnvPool) -> None:
         t = self.config.train
-        seeds = self.rngs["env"].integers(0, 2**31 - 1, size=pool.n_envs)
-        batch = run_episodes(
-            pool, self.spec, self.policy.act, seeds, self.exploration, self.rngs["explore"], timers=self.timers
-        )
+        batch = self._collect(pool)
+        if t.overlap and self.progress.cycle + 1 < (t.cycles or 0):
+            # Nothing is in flight across epoch ends, so epoch-end checkpoints stay exact.
+            self._start_collect(pool)
         with self.timers("sample"):
             self.buffer.store(batch.episodes, self.rngs["sample"])
             self._update_normalizer(batch.episodes)
@@ -466,7 +496,7 @@ class Trainer:
                 EnvPool(
                     self.spec.env_id,
                     n_envs,
-                    processes=t.workers if t.workers > 1 else 0,
+                    processes=t.workers if t.workers > 1 or t.overlap else 0,
                     fast_obs=self.config.env.fast_obs,
                 ) as pool,
             ):
@@ -488,6 +518,7 @@ class Trainer:
                         bar.update(1)
                         if self.stop_signal is not None:
                             bar.close()
+                            self._drop_pending(pool)
                             self.progress.wall_s += time.perf_counter() - epoch_start
                             self.save_checkpoint()
                             raise Interrupted(self.stop_signal)
