@@ -106,7 +106,7 @@ class TrainConfig:
     )
     seed: int = _f(0, "random seed (networks, sampling, env resets)")
     device: str = _f("auto", "learner device: auto | cpu | cuda", choices=DEVICES)
-    threads: int | None = _f(None, "torch CPU threads for the learner (default: all cores)")
+    threads: int | None = _f(None, "torch CPU threads for the learner (default: all cores; with overlap, one fewer)")
     out: str | None = _f(None, "run directory (default runs/ENV-ALGO-sSEED-TIMESTAMP)")
     save_buffer: bool = _f(True, "snapshot the replay buffer with each checkpoint (needed for exact resume)")
 

@@ -148,6 +148,10 @@ class Trainer:
         cfg, t = self.config, self.config.train
         if t.threads:
             torch.set_num_threads(t.threads)
+        elif t.overlap:
+            # The workers step envs while the learner trains: leave them a core, or both sides
+            # spin-wait on each other's cores and slow down several-fold.
+            torch.set_num_threads(max(1, cpu_count() - 1))
         torch.set_flush_denormal(True)  # denormals slow the CPU update down measurably
         seeds = np.random.SeedSequence(t.seed).spawn(len(STREAMS))
         self.rngs = {name: np.random.default_rng(s) for name, s in zip(STREAMS, seeds, strict=True)}
