@@ -22,7 +22,6 @@ Running the same sweep again skips finished runs and resumes interrupted ones.
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 import time
@@ -33,6 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from herkit.config import ConfigError, flatten, make_config
+from herkit.train import available_cores
 
 RUN_INFO = "sweep_run.json"
 
@@ -159,8 +159,7 @@ def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Call
                     run.teacher = runs[(env, teachers[name], int(seed))]
                     run.settings["demos"] = str(run.teacher.out / "demos")
                 runs[(env, name, int(seed))] = run
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    return Sweep(list(runs.values()), out, jobs or int(head.get("jobs", cores)), path, log)
+    return Sweep(list(runs.values()), out, jobs or int(head.get("jobs", available_cores())), path, log)
 
 
 def _command(run: SweepRun, threads: int) -> list[str]:
@@ -227,8 +226,7 @@ def run(sweep: Sweep, poll_s: float = 1.0) -> int:
     done_before = sum(r.state == "done" for r in sweep.runs)
     if done_before:
         sweep.log(f"skipping {done_before} finished run(s)")
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    threads = max(1, cores // max(1, sweep.jobs))  # never oversubscribe the cores
+    threads = max(1, available_cores() // max(1, sweep.jobs))  # never oversubscribe the cores
     last = ""
     while any(r.state in ("queued", "running") for r in sweep.runs):
         for r in sweep.runs:

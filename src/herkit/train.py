@@ -57,6 +57,11 @@ class Interrupted(Exception):
         self.signum = signum
 
 
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity mask, not the machine's count)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
@@ -151,7 +156,7 @@ class Trainer:
         elif t.overlap:
             # The workers step envs while the learner trains: leave them a core, or both sides
             # spin-wait on each other's cores and slow down several-fold.
-            torch.set_num_threads(max(1, cpu_count() - 1))
+            torch.set_num_threads(max(1, available_cores() - 1))
         torch.set_flush_denormal(True)  # denormals slow the CPU update down measurably
         seeds = np.random.SeedSequence(t.seed).spawn(len(STREAMS))
         self.rngs = {name: np.random.default_rng(s) for name, s in zip(STREAMS, seeds, strict=True)}
