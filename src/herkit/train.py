@@ -216,7 +216,8 @@ class Trainer:
             demos.save(self.recorded, self.run_dir / "demos", self.spec)
 
     # ----------------------------------------------------------------- state
-    def state_dict(self, with_buffer_sha: str | None) -> dict[str, Any]:
+    def state_dict(self, buffer_sha: str | None) -> dict[str, Any]:
+        """Everything to resume exactly; ``buffer_sha`` names the buffer snapshot (None: no snapshot)."""
         from herkit import __version__
 
         return {
@@ -229,7 +230,11 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
             "progress": dataclasses.asdict(self.progress),
             "accumulator": self.accumulator.state_dict(),
-            "buffer": {"file": self.buffer_file, "sha256": with_buffer_sha, "episodes": len(self.buffer)},
+            "buffer": {
+                "file": self.buffer_file if buffer_sha else None,
+                "sha256": buffer_sha,
+                "episodes": len(self.buffer),
+            },
         }
 
     def _load_state(self, state: dict[str, Any]) -> None:
@@ -279,10 +284,8 @@ class Trainer:
         else:
             previous, self.buffer_file = None, None
         checkpoint.save(ckpt_dir / "latest.pt", self.state_dict(sha))
-        if best:
-            checkpoint.save(
-                ckpt_dir / "best.pt", self.state_dict(None) | {"buffer": {"file": None, "sha256": None, "episodes": 0}}
-            )
+        if best:  # the policy and state at the best test success; no buffer snapshot
+            checkpoint.save(ckpt_dir / "best.pt", self.state_dict(None))
         self._prune_buffers(ckpt_dir, keep={self.buffer_file, previous})
 
     @staticmethod
@@ -551,7 +554,3 @@ def load_resume_state(run_dir: Path) -> tuple[Config, dict[str, Any]]:
         raise checkpoint.CheckpointError(f"no run directory at {run_dir}")
     state = checkpoint.load(path)
     return from_dict(state["config"]), state
-
-
-def policy_from_checkpoint(state: dict[str, Any], device: str = "cpu") -> Policy:
-    return Policy.from_state_dict(state["policy"], device)
