@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
 import sys
@@ -40,6 +41,7 @@ def time_herkit(env_id: str, workers: int, cycles: int, seed: int, extra: dict[s
     config = make_config({**settings, "device": "cpu", "save_buffer": False, **extra})
     with tempfile.TemporaryDirectory() as tmp:
         trainer = Trainer(config, Path(tmp) / "run", echo=lambda s: None)
+        threads = torch.get_num_threads()
         start = time.perf_counter()
         rows = trainer.run()
         total = time.perf_counter() - start
@@ -53,6 +55,7 @@ def time_herkit(env_id: str, workers: int, cycles: int, seed: int, extra: dict[s
         "batch": 256 * workers,
         "test_episodes": 10 * workers,
         "breakdown_s": {k[5:-2]: v for k, v in row.items() if k.startswith("time/")},
+        "torch_threads": threads,
     }
 
 
@@ -258,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
             results.append(r)
     table = summarise(results, args.cycles)
     sb3_ran = not args.no_sb3
-    print(f"\n{args.env}, {args.cycles} cycles per epoch (paper 50), torch threads {torch.get_num_threads()}")
+    print(f"\n{args.env}, {args.cycles} cycles per epoch (paper 50), {len(os.sched_getaffinity(0))} cores")
     print(
         f"{'contender':<14} {'s/epoch':>8} {'env steps/s':>12} {'updates/s':>10} {'batch':>6} "
         f"{'samples/s':>10} {'SB3 s / s':>9} {'samples/s vs SB3':>16}"
@@ -305,7 +308,8 @@ def main(argv: list[str] | None = None) -> int:
         steps = 5000 * workers
         bf16 = "precision=bf16" in t["name"]
         learner_floor = 2000 * e["bf16_floor_ms" if bf16 else "fp32_floor_ms"] / 1e3
-        env_floor_s = (steps + 500 * workers) / env["env_floor_steps_per_s"] / min(workers, torch.get_num_threads())
+        cores = len(os.sched_getaffinity(0))
+        env_floor_s = (steps + 500 * workers) / env["env_floor_steps_per_s"] / min(workers, cores)
         floor = learner_floor + env_floor_s
         t["floor_epoch_s"] = floor
         t["over_floor"] = t["epoch_s"] / floor
@@ -320,7 +324,7 @@ def main(argv: list[str] | None = None) -> int:
         "cycles": args.cycles,
         "repeats": args.repeats,
         "torch": torch.__version__,
-        "threads": torch.get_num_threads(),
+        "cores": len(os.sched_getaffinity(0)),
         "machine": platform.platform(),
         "processor": platform.processor(),
         "python": sys.version.split()[0],

@@ -152,12 +152,9 @@ class Trainer:
         self.run_dir, self.echo = run_dir, echo
         self.device = resolve_device(self.config.train.device)
         cfg, t = self.config, self.config.train
-        if t.threads:
-            torch.set_num_threads(t.threads)
-        elif t.overlap:
-            # The workers step envs while the learner trains: leave them a core, or both sides
-            # spin-wait on each other's cores and slow down several-fold.
-            torch.set_num_threads(max(1, available_cores() - 1))
+        # Set every time (torch's thread count is process-wide): all cores, or with overlap one
+        # fewer, so the env workers stepping beside the learner do not fight it for cores.
+        torch.set_num_threads(t.threads or max(1, available_cores() - (1 if t.overlap else 0)))
         torch.set_flush_denormal(True)  # denormals slow the CPU update down measurably
         seeds = np.random.SeedSequence(t.seed).spawn(len(STREAMS))
         self.rngs = {name: np.random.default_rng(s) for name, s in zip(STREAMS, seeds, strict=True)}
