@@ -29,23 +29,23 @@ def test_curves_and_report_numbers_exactly(tmp_path):
     fake_run(tmp_path, "FetchPush-v4", "ddpg", 1, [0.1, 0.2, 0.3], wall=20.0)
     runs = results.find_runs([tmp_path])
     data = results.curves(runs)
-    td3 = data["FetchPush-v4"]["TD3+HER"]
+    td3 = data["FetchPush-v4"]["TD3+HER (1 worker)"]
     assert td3.seeds == 2 and td3.x == [1.0, 2.0, 3.0]
     assert np.allclose(td3.center, [0.1, 0.5, 0.9])
     half = 12.706 * 0.1 * math.sqrt(2) / math.sqrt(2)  # t(0.975, 1) * sd / sqrt(n), sd = 0.1414
     assert np.allclose(np.asarray(td3.high) - np.asarray(td3.center), half)
-    iqr = results.curves(runs, band="iqr")["FetchPush-v4"]["TD3+HER"]
+    iqr = results.curves(runs, band="iqr")["FetchPush-v4"]["TD3+HER (1 worker)"]
     assert np.allclose(iqr.center, [0.1, 0.5, 0.9]) and np.allclose(iqr.low, [0.05, 0.45, 0.85])
     rows = {r.variant: r for r in results.report(runs)}
-    t = rows["TD3+HER"]
+    t = rows["TD3+HER (1 worker)"]
     assert t.seeds == 2 and t.final_success == pytest.approx(0.9)
     assert t.final_ci_low == pytest.approx(0.9 - half) and t.final_ci_high == pytest.approx(0.9 + half)
     assert (t.first_epoch_50, t.first_epoch_90) == (2, 3)
     assert t.auc == pytest.approx(0.5) and t.wall_s == 30.0 and t.env_steps == 3000
-    d = rows["DDPG+HER"]
+    d = rows["DDPG+HER (1 worker)"]
     assert (d.first_epoch_50, d.first_epoch_90, d.wall_s) == (None, None, 60.0)
     md = results.report_markdown(results.report(runs))
-    assert "| TD3+HER | 2 | 0.900 [" in md and "| DDPG+HER | 1 | 0.300 | - | - | 0.200 | 60 |" in md
+    assert "| TD3+HER (1 worker) | 2 | 0.900 [" in md and "| DDPG+HER (1 worker) | 1 | 0.300 | - | - | 0.200 | 60 |" in md
 
 
 def test_plot_file_and_data(tmp_path):
@@ -57,10 +57,10 @@ def test_plot_file_and_data(tmp_path):
     assert out.stat().st_size > 10_000
     data = results.curves(results.find_runs([tmp_path]), x="env_steps", facet=True)
     assert set(data) == {"FetchPush-v4", "FetchSlide-v4"}
-    assert data["FetchPush-v4"]["TD3+HER+demos"].center == [0.1, 0.2]
-    assert data["FetchPush-v4"]["TD3+HER"].x == [1000.0, 2000.0]
+    assert data["FetchPush-v4"]["TD3+HER+demos (1 worker)"].center == [0.1, 0.2]
+    assert data["FetchPush-v4"]["TD3+HER (1 worker)"].x == [1000.0, 2000.0]
     loss = results.curves(results.find_runs([tmp_path / "FetchSlide-v4-td3-1"]), metric="loss/critic")
-    assert loss["FetchSlide-v4"]["TD3+HER"].center == [0.1, 0.1]
+    assert loss["FetchSlide-v4"]["TD3+HER (1 worker)"].center == [0.1, 0.1]
 
 
 def test_plot_errors(tmp_path, capsys):

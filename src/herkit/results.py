@@ -2,8 +2,8 @@
 
 A *run* is a directory with ``progress.csv`` and ``config.json``. Runs are
 grouped by env and *variant* (the sweep's variant name when a sweep made the
-run, else ``ALGO+HER``, with ``+demos`` when it trained on demos and the worker
-count when above 1); seeds of one variant are aggregated epoch by epoch.
+run, else ``ALGO+HER``, with ``+demos`` when it trained on demos, and the worker
+count); seeds of one variant are aggregated epoch by epoch.
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ def variant_of(meta: dict[str, Any]) -> str:
     name = f"{config.get('agent', {}).get('algo', '?').upper()}+HER"
     name += "+demos" if config.get("demos", {}).get("demos") else ""
     workers = int(config.get("train", {}).get("workers", 1))
-    return name + (f" ({workers} workers)" if workers > 1 else "")
+    return name + (f" ({workers} workers)" if workers > 1 else " (1 worker)")
 
 
 def find_runs(paths: list[str | Path]) -> list[Run]:
@@ -206,6 +206,10 @@ def plot(
             if c.seeds > 1:
                 ax.fill_between(c.x, c.low, c.high, color=line.get_color(), alpha=0.2, linewidth=0)
         ax.set_title(env)
+        if x == "epoch":
+            from matplotlib.ticker import MaxNLocator
+
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_xlabel(xlabel)
         ax.set_ylabel(f"{metric} ({band_text})")
         if metric.endswith("success_rate"):
