@@ -2,6 +2,7 @@
 
 import csv
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -118,6 +119,15 @@ def test_recording_keeps_only_successful_episodes_checked_from_goals():
     assert np.array_equal(
         kept.rewards, reward_fn(kept.episodes["achieved_goal"][:, 1:], kept.episodes["desired_goal"], None)
     )
+
+
+def test_save_to_a_relative_path(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    spec, reward_fn = probe("FetchReach-v4")
+    _, batch = reach_batch(2)
+    d = demos.successful(EpisodeBatch(batch.episodes, np.ones(2, np.float32), batch.returns), spec.env_id, reward_fn)
+    demos.save(d, Path("run") / "demos", spec)
+    assert demos.load("run/demos").n_episodes == 2
 
 
 def test_minari_round_trip_is_identical(tmp_path):

@@ -152,7 +152,8 @@ def save(demos: DemoSet, path: Path, spec: EnvSpec) -> Path:
     from minari.data_collector.episode_buffer import EpisodeBuffer
     from minari.dataset.minari_storage import MinariStorage
 
-    path = Path(path)
+    # Absolute: Minari's size bookkeeping joins a relative data path with itself.
+    path = Path(path).resolve()
     tmp = path.with_name(path.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     obs_space, action_space = _spaces(spec)
