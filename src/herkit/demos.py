@@ -154,6 +154,7 @@ def save(demos: DemoSet, path: Path, spec: EnvSpec) -> Path:
 
     # Absolute: Minari's size bookkeeping joins a relative data path with itself.
     path = Path(path).resolve()
+    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     obs_space, action_space = _spaces(spec)
