@@ -105,11 +105,11 @@ def env_floor(env_id: str, steps: int = 20000) -> dict[str, float]:
     env.reset(seed=0)
     raw = env.unwrapped
     model, data = raw.model, raw.data  # type: ignore[attr-defined]
-    start = time.perf_counter()
-    for _ in range(steps):
-        mujoco.mj_step(model, data)
-    rate = steps / (time.perf_counter() - start)
     substeps = int(getattr(raw, "n_substeps", 20))
+    start = time.perf_counter()
+    for _ in range(steps // substeps):
+        mujoco.mj_step(model, data, nstep=substeps)  # as the env steps its physics
+    rate = (steps // substeps) * substeps / (time.perf_counter() - start)
     env.reset(seed=0)
     start = time.perf_counter()
     for _ in range(1000):
