@@ -315,3 +315,16 @@ def test_training_with_demos_logs_falling_bc_loss_and_filter_share(tmp_path):
     assert bc[-1] < bc[0], bc
     assert all(0.0 <= s <= 1.0 for s in share)
     assert max(float(row["test/success_rate"]) for row in rows) >= 0.9
+
+
+def test_recorded_epochs_match_progress_csv(tmp_path):
+    run = tmp_path / "run"
+    r = run_herkit(
+        "train", "--env", "FetchReach-v4", "--epochs", "2", "--record-demos", "--threads", "1", "--out", str(run)
+    )
+    assert r.returncode == 0, r.stderr
+    recorded = demos.load(str(run / "demos"))
+    with open(run / "progress.csv") as f:
+        counts = {int(row["epoch"]): int(row["demos/recorded"]) for row in csv.DictReader(f)}
+    assert set(recorded.epochs.tolist()) <= {1, 2}
+    assert counts[2] == recorded.n_episodes and counts[1] == int((recorded.epochs == 1).sum())

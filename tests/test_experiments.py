@@ -45,7 +45,9 @@ def test_curves_and_report_numbers_exactly(tmp_path):
     d = rows["DDPG+HER (1 worker)"]
     assert (d.first_epoch_50, d.first_epoch_90, d.wall_s) == (None, None, 60.0)
     md = results.report_markdown(results.report(runs))
-    assert "| TD3+HER (1 worker) | 2 | 0.900 [" in md and "| DDPG+HER (1 worker) | 1 | 0.300 | - | - | 0.200 | 60 |" in md
+    assert (
+        "| TD3+HER (1 worker) | 2 | 0.900 [" in md and "| DDPG+HER (1 worker) | 1 | 0.300 | - | - | 0.200 | 60 |" in md
+    )
 
 
 def test_plot_file_and_data(tmp_path):

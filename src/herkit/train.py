@@ -207,7 +207,8 @@ class Trainer:
     def _record(self, batch: EpisodeBatch) -> None:
         """Keep the successful test episodes of this epoch (--record-demos) and write the set."""
         assert self.recorded is not None
-        kept = demos.successful(batch, self.spec.env_id, self.reward_fn, epoch=self.progress.epoch)
+        # The epoch being finished, numbered as in progress.csv (from 1).
+        kept = demos.successful(batch, self.spec.env_id, self.reward_fn, epoch=self.progress.epoch + 1)
         self.recorded = demos.concat(self.recorded, kept)
         if self.recorded.n_episodes:
             demos.save(self.recorded, self.run_dir / "demos", self.spec)
