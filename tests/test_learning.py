@@ -34,7 +34,8 @@ def test_fetch_reach_learns_within_5_epochs(tmp_path, algo):
     success = [float(row["test/success_rate"]) for row in rows]
     assert len(success) == 5
     assert max(success) >= 0.9, f"{algo} test success per epoch: {success}"
-    ev = run_herkit("eval", str(run), "--episodes", "50", "--seed", "123", "--json")
+    # The trained result: the final policy (best.pt is chosen on only 10 test episodes per epoch).
+    ev = run_herkit("eval", str(run), "--checkpoint", "latest", "--episodes", "50", "--seed", "123", "--json")
     assert ev.returncode == 0, ev.stderr
     result = json.loads(ev.stdout)
     assert result["episodes"] == 50 and result["success_rate"] >= 0.9, result

@@ -472,7 +472,8 @@ class Trainer:
         # Where the epoch's time went; the checkpoint and log time of an epoch shows in the next row.
         row.update({f"time/{k}_s": round(v, 3) for k, v in sorted(self.timers.pop().items())})
         self.progress.rows.append(row)
-        best = test_success > self.progress.best_success
+        # Ties go to the later epoch: equally good on the test episodes, and trained longer.
+        best = test_success >= self.progress.best_success
         if best:
             self.progress.best_success = test_success
         with self.timers("checkpoint"):
