@@ -224,7 +224,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         )
         return EXIT_SIGTERM if stop.signum == 15 else EXIT_SIGINT
     if rows:
-        best = max(rows, key=lambda r: r["test/success_rate"])
+        best = max(reversed(rows), key=lambda r: r["test/success_rate"])  # the latest of ties, as best.pt
         print(
             f"done: final test success {rows[-1]['test/success_rate']:.3f}, best {best['test/success_rate']:.3f} "
             f"(epoch {best['epoch']}), {rows[-1]['wall_s']:.0f} s; run written to {run_dir}"
