@@ -85,17 +85,17 @@ def test_loss_weight_presets_and_errors():
         resolve(make_config({"demos": "x", "demo_batch": 256}), 50)
 
 
-def reach_batch(n=6, seed=0, success_every=2):
-    """Real FetchReach episodes from random actions, with success flags set by a rule we control."""
+def reach_batch(n=6, seed=0, env_id="FetchReach-v4"):
+    """Real episodes from random actions; tests set their success flags themselves."""
     from herkit.rollout import EnvPool, run_episodes
 
-    spec, _ = probe("FetchReach-v4")
+    spec, _ = probe(env_id)
     rng = np.random.default_rng(seed)
-    with EnvPool("FetchReach-v4", n) as pool:
+    with EnvPool(env_id, n) as pool:
         batch = run_episodes(
             pool,
             spec,
-            lambda o, g: rng.uniform(-1, 1, (o.shape[0], 4)).astype(np.float32),
+            lambda o, g: rng.uniform(-1, 1, (o.shape[0], spec.action_dim)).astype(np.float32),
             seeds=list(range(seed, seed + n)),
         )
     return spec, batch
@@ -183,16 +183,7 @@ def test_batch_has_exactly_demo_batch_demo_rows_tagged_by_origin(tmp_path):
 
 def write_demo(tmp_path, env_id="FetchReach-v4", mutate=None, n=3):
     spec, reward_fn = probe(env_id)
-    from herkit.rollout import EnvPool, run_episodes
-
-    with EnvPool(env_id, n) as pool:
-        rng = np.random.default_rng(0)
-        batch = run_episodes(
-            pool,
-            spec,
-            lambda o, g: rng.uniform(-1, 1, (o.shape[0], spec.action_dim)).astype(np.float32),
-            seeds=list(range(n)),
-        )
+    _, batch = reach_batch(n, env_id=env_id)
     d = demos.successful(EpisodeBatch(batch.episodes, np.ones(n, np.float32), batch.returns), env_id, reward_fn)
     if mutate:
         d = mutate(d)
