@@ -48,6 +48,7 @@ class SweepRun:
     seed: int
     out: Path
     settings: dict[str, Any]
+    target: int = 0  # epochs the run should reach (from its settings)
     teacher: SweepRun | None = None
     state: str = "queued"  # queued, running, done, failed, skipped
     message: str = ""
@@ -152,7 +153,7 @@ def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Call
             for name in order:
                 v = {k: x for k, x in variants[name].items() if k != "demos_from"}
                 settings = {**defaults, **flatten(v, source=name), "env_id": env, "seed": int(seed)}
-                run = SweepRun(env, name, int(seed), out / env / name / f"s{seed}", settings)
+                run = SweepRun(env, name, int(seed), out / env / name / f"s{seed}", settings, target_epochs(settings))
                 if name in teachers.values():
                     run.settings["record_demos"] = True
                 if name in teachers:
@@ -171,7 +172,7 @@ def _command(run: SweepRun, threads: int) -> list[str]:
             "--resume",
             str(run.out),
             "--epochs",
-            str(target_epochs(run.settings)),
+            str(run.target),
             "--threads",
             str(threads),
         ]
@@ -208,9 +209,7 @@ def _finish(run: SweepRun, code: int) -> None:
 def status_line(sweep: Sweep) -> str:
     counts = {s: sum(r.state == s for r in sweep.runs) for s in ("done", "running", "queued", "failed", "skipped")}
     running = " | ".join(
-        f"{r.name}: epoch {r.epochs_done()}/{target_epochs(r.settings)} ({r.last_success()})"
-        for r in sweep.runs
-        if r.state == "running"
+        f"{r.name}: epoch {r.epochs_done()}/{r.target} ({r.last_success()})" for r in sweep.runs if r.state == "running"
     )
     head = f"sweep: {counts['done']} done, {counts['running']} running, {counts['queued']} queued"
     if counts["failed"] or counts["skipped"]:
@@ -221,7 +220,7 @@ def status_line(sweep: Sweep) -> str:
 def run(sweep: Sweep, poll_s: float = 1.0) -> int:
     """Run every queued run, at most ``jobs`` at a time; returns the number of failed or skipped runs."""
     for r in sweep.runs:
-        if r.epochs_done() >= target_epochs(r.settings):
+        if r.epochs_done() >= r.target:
             r.state, r.message = "done", "finished earlier"
     done_before = sum(r.state == "done" for r in sweep.runs)
     if done_before:
