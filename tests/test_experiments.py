@@ -2,13 +2,18 @@
 
 import json
 import math
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from herkit import results, sweep
 from herkit.cli import main
-from tests.conftest import QUICK, run_herkit
+from tests.conftest import QUICK, herkit_cmd, run_herkit
 
 
 def fake_run(root, env, algo, seed, success, demos=None, wall=10.0):
@@ -171,3 +176,58 @@ def test_sweep_dependencies_jobs_failures_and_resume(tmp_path):
     longer.runs = [r for r in longer.runs if r.variant == "td3"]
     assert sweep.run(longer, poll_s=0.2) == 0
     assert all(r.resumed and r.epochs_done() == 2 for r in longer.runs)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_sweep_interrupt_checkpoints_its_runs_and_resumes(tmp_path, sig):
+    body = (
+        '[sweep]\nenvs = ["FetchReach-v4"]\nseeds = [1]\njobs = 1\n'
+        + QUICK_DEFAULTS.replace("epochs = 1", "epochs = 30")
+        + '[variants.td3]\nalgo = "td3"\n'
+    )
+    spec = spec_file(tmp_path, body)
+    out = tmp_path / "out"
+    proc = subprocess.Popen(
+        herkit_cmd("sweep", str(spec), "--out", str(out)),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    run = out / "FetchReach-v4" / "td3" / "s1"
+    deadline = time.monotonic() + 120
+    while not (run / "checkpoints" / "latest.pt").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    trainers = children_of(proc.pid)
+    assert len(trainers) == 1
+    proc.send_signal(sig)
+    assert proc.wait(timeout=120) == 130
+    assert "run `herkit sweep" in proc.stderr.read()
+    summary = json.loads((out / "sweep.json").read_text())["runs"]["FetchReach-v4/td3/s1"]
+    assert summary["state"] == "interrupted"
+    assert "stopped by SIGINT; checkpoint written" in (run / "sweep.log").read_text()
+    assert not any(alive(pid) for pid in trainers)  # no orphaned training left behind
+    epochs = len((run / "progress.csv").read_text().splitlines()) - 1
+    assert 1 <= epochs < 30
+    again = sweep.load(spec, out, jobs=1, log=lambda line: None)
+    assert again.runs[0].epochs_done() == epochs and "--resume" in sweep._command(again.runs[0], 1)
+
+
+def alive(pid):
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def children_of(pid):
+    """Processes whose parent was ``pid`` and that still run (from /proc, no psutil needed)."""
+    found = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            found.append(int(stat.parent.name))
+    return found

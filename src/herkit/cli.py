@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import signal
 import sys
 import time
 import warnings
@@ -299,7 +300,16 @@ def cmd_sweep(args: argparse.Namespace) -> int:
             print(f"{r.name} -> {r.out}{after}")
         return 0
     print(f"sweep {args.spec}: {len(spec.runs)} runs, {spec.jobs} at a time, in {spec.out}", flush=True)
-    bad = sweep.run(spec)
+
+    def terminate(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, terminate)  # `kill` stops the runs the way Ctrl-C does
+    try:
+        bad = sweep.run(spec)
+    except KeyboardInterrupt:
+        print(f"herkit: sweep interrupted; run `herkit sweep {args.spec}` again to resume", file=sys.stderr)
+        return EXIT_SIGINT
     print(f"sweep finished: {len(spec.runs) - bad} of {len(spec.runs)} runs done; summary in {spec.out / 'sweep.json'}")
     return EXIT_FAULT if bad else 0
 

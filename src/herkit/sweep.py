@@ -22,6 +22,7 @@ Running the same sweep again skips finished runs and resumes interrupted ones.
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -186,7 +187,9 @@ def _start(run: SweepRun, threads: int) -> None:
     run.out.mkdir(parents=True, exist_ok=True)
     (run.out / RUN_INFO).write_text(json.dumps({"variant": run.variant, "env_id": run.env_id, "seed": run.seed}))
     log = open(run.out / "sweep.log", "a")  # noqa: SIM115 (closed when the run ends)
-    run.process = subprocess.Popen(_command(run, threads), stdout=log, stderr=subprocess.STDOUT)
+    # Own session: a terminal's Ctrl-C reaches the sweep only, which forwards it once (a second
+    # SIGINT would make the run stop without finishing its cycle).
+    run.process = subprocess.Popen(_command(run, threads), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     run.process.log = log
     run.state, run.started = "running", time.time()
 
@@ -226,6 +229,37 @@ def run(sweep: Sweep, poll_s: float = 1.0) -> int:
     if done_before:
         sweep.log(f"skipping {done_before} finished run(s)")
     threads = max(1, available_cores() // max(1, sweep.jobs))  # never oversubscribe the cores
+    try:
+        _schedule(sweep, threads, poll_s)
+    except KeyboardInterrupt:
+        _stop_running(sweep)
+        _write_summary(sweep)
+        raise
+    _write_summary(sweep)
+    return sum(r.state in ("failed", "skipped") for r in sweep.runs)
+
+
+def _stop_running(sweep: Sweep, grace_s: float = 600.0) -> None:
+    """Ctrl-C / SIGTERM: each running run checkpoints at its next cycle boundary and stops."""
+    running = [r for r in sweep.runs if r.state == "running"]
+    for r in running:
+        if r.process.poll() is None:
+            r.process.send_signal(signal.SIGINT)
+    if running:
+        sweep.log(f"sweep interrupted: stopping {len(running)} running run(s) at their next cycle boundary ...")
+    deadline = time.time() + grace_s
+    for r in running:
+        try:
+            r.process.wait(timeout=max(0.0, deadline - time.time()))
+        except (subprocess.TimeoutExpired, KeyboardInterrupt):  # a second Ctrl-C: stop at once
+            r.process.kill()
+            r.process.wait()
+        r.process.log.close()
+        r.state, r.ended, r.message = "interrupted", time.time(), "checkpointed; run the sweep again to resume"
+        sweep.log(f"{r.name}: interrupted at epoch {r.epochs_done()}/{r.target}")
+
+
+def _schedule(sweep: Sweep, threads: int, poll_s: float) -> None:
     last = ""
     while any(r.state in ("queued", "running") for r in sweep.runs):
         for r in sweep.runs:
@@ -251,6 +285,9 @@ def run(sweep: Sweep, poll_s: float = 1.0) -> int:
             sweep.log(line)
             last = line
         time.sleep(poll_s)
+
+
+def _write_summary(sweep: Sweep) -> None:
     summary = {
         r.name: {
             "env_id": r.env_id,
@@ -268,4 +305,3 @@ def run(sweep: Sweep, poll_s: float = 1.0) -> int:
     }
     sweep.out.mkdir(parents=True, exist_ok=True)
     (sweep.out / "sweep.json").write_text(json.dumps({"spec": str(sweep.spec_path), "runs": summary}, indent=1))
-    return sum(r.state in ("failed", "skipped") for r in sweep.runs)
