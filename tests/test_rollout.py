@@ -98,3 +98,30 @@ def test_env_spec_of_fetch_tasks():
     assert env_spec(make_env("FetchPush-v4")) == probe("FetchPush-v4")[0]
     spec = probe("FetchPush-v4")[0]
     assert (spec.obs_dim, spec.goal_dim, spec.action_dim, spec.horizon, spec.max_action) == (25, 3, 4, 50, 1.0)
+
+
+def test_policy_acts_on_one_thread_with_the_same_result():
+    import torch
+
+    from herkit.networks import Actor
+    from herkit.normalizer import InputNormalizer
+    from herkit.policy import SINGLE_THREAD_BATCH, Policy
+
+    spec, _ = probe("FetchPush-v4")
+    torch.manual_seed(0)
+    actor = Actor(spec.obs_dim + spec.goal_dim, spec.action_dim, 256, 3, spec.max_action).eval()
+    normalizer = InputNormalizer(spec.obs_dim, spec.goal_dim, 200.0, 0.01, 5.0)
+    rng = np.random.default_rng(0)
+    normalizer.update(rng.standard_normal((100, spec.obs_dim)), rng.standard_normal((100, spec.goal_dim)))
+    policy = Policy(actor, normalizer, spec, torch.device("cpu"))
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        for n in (1, 4, SINGLE_THREAD_BATCH, SINGLE_THREAD_BATCH + 1):
+            obs, goal = rng.standard_normal((n, spec.obs_dim)), rng.standard_normal((n, spec.goal_dim))
+            with torch.no_grad():
+                expected = actor(torch.from_numpy(normalizer(obs, goal))).numpy()
+            assert np.array_equal(policy.act(obs, goal), expected)  # bitwise: rollouts do not change
+            assert torch.get_num_threads() == 2  # the learner's threads are restored
+    finally:
+        torch.set_num_threads(before)

@@ -15,6 +15,9 @@ from herkit.networks import Actor
 from herkit.normalizer import InputNormalizer
 
 
+SINGLE_THREAD_BATCH = 64  # batches up to this size act on one torch thread
+
+
 class Policy:
     """Deterministic goal-conditioned policy ``pi(observation, desired_goal)``.
 
@@ -33,7 +36,17 @@ class Policy:
     def act(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Batched deterministic actions for raw (obs, goal) arrays of shape (batch, dim)."""
         inputs = torch.from_numpy(self.normalizer(obs, goal)).to(self.device)
-        return self.actor(inputs).float().cpu().numpy()
+        if self.device.type != "cpu" or inputs.shape[0] > SINGLE_THREAD_BATCH:
+            return self.actor(inputs).float().cpu().numpy()
+        # A few rows: splitting them over torch's threads costs more than it saves (1 ms per call
+        # with 4 envs on 2 busy cores, 8 ms when another process holds a core; 0.07 ms on one
+        # thread). The result is bitwise the same: no reduction is split across threads.
+        threads = torch.get_num_threads()
+        torch.set_num_threads(1)
+        try:
+            return self.actor(inputs).float().numpy()
+        finally:
+            torch.set_num_threads(threads)
 
     def __call__(self, observation: Mapping[str, Any]) -> np.ndarray:
         obs = np.asarray(observation["observation"], np.float32)
