@@ -14,7 +14,6 @@ from herkit.envs import EnvSpec
 from herkit.networks import Actor
 from herkit.normalizer import InputNormalizer
 
-
 SINGLE_THREAD_BATCH = 64  # batches up to this size act on one torch thread
 
 
