@@ -195,7 +195,7 @@ def worker_pids(pid):
 
 
 def test_killed_rollout_worker_ends_run_with_checkpoint_and_resumes_exactly(tmp_path):
-    args = (*QUICK, "--workers", "2")
+    args = (*QUICK, "--workers", "2", "--env-processes", "2")
     reference = tmp_path / "ref"
     assert run_herkit("train", *args, "--epochs", "3", "--out", str(reference)).returncode == 0
     run = tmp_path / "run"

@@ -48,6 +48,8 @@ def test_replay_k_and_prob():
         ({"algo": "sac"}, "algo must be one of ddpg, td3"),
         ({"gamma": 1.0}, r"gamma must be in \[0, 1\)"),
         ({"workers": 0}, "workers must be > 0"),
+        ({"overlap": True, "env_processes": 0}, "env_processes must be > 0"),
+        ({"env_processes": -1}, "env_processes must be >= 0"),
         ({"actor_lr": "nan"}, "actor_lr must be finite"),
         ({"n_critics": 3}, "n_critics must be 1 or 2"),
         ({"replay_strategy": "past"}, "replay_strategy must be one of"),

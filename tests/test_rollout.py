@@ -125,3 +125,14 @@ def test_policy_acts_on_one_thread_with_the_same_result():
             assert torch.get_num_threads() == 2  # the learner's threads are restored
     finally:
         torch.set_num_threads(before)
+
+
+def test_env_processes_default_follows_the_cores():
+    from herkit.train import env_processes
+
+    assert env_processes(None, 4, False, cores=2) == 0  # scarce cores: step in the learner's process
+    assert env_processes(None, 2, False, cores=2) == 0
+    assert env_processes(None, 4, False, cores=16) == 4
+    assert env_processes(None, 1, False, cores=16) == 0  # one worker gains nothing from a pipe
+    assert env_processes(None, 4, True, cores=2) == 4  # overlap needs worker processes
+    assert env_processes(3, 4, False, cores=2) == 3

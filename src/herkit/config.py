@@ -104,6 +104,11 @@ class TrainConfig:
     overlap: bool = _f(
         False, "worker processes step the next cycle's episodes while the learner trains (policy one cycle old)"
     )
+    env_processes: int | None = _f(
+        None,
+        "processes the rollout envs step in; 0 = the learner's process (same data either way). Default: one per "
+        "worker when the machine has more cores than workers, else 0",
+    )
     seed: int = _f(0, "random seed (networks, sampling, env resets)")
     device: str = _f("auto", "learner device: auto | cpu | cuda", choices=DEVICES)
     threads: int | None = _f(None, "torch CPU threads for the learner (default: all cores; with overlap, one fewer)")
@@ -325,6 +330,11 @@ def validate(config: Config) -> None:
     positive("cycles", t.cycles)
     positive("test_rollouts", t.test_rollouts, allow_zero=True)
     positive("threads", t.threads)
+    positive("env_processes", t.env_processes, allow_zero=True)
+    if t.overlap and t.env_processes == 0:
+        raise ConfigError(
+            "overlap steps the envs in worker processes while the learner trains; env_processes must be > 0"
+        )
     positive("hidden_size", a.hidden_size)
     positive("hidden_layers", a.hidden_layers)
     positive("actor_lr", a.actor_lr)

@@ -83,6 +83,17 @@ def versions() -> dict[str, str]:
     return out
 
 
+def env_processes(setting: int | None, workers: int, overlap: bool, cores: int) -> int:
+    """How many processes step the rollout envs: ``setting`` if given, else one per worker when
+    there are several and the cores outnumber them (or with overlap, which needs them), else 0 (the learner's own).
+    Where cores are scarce the pipe round trips cost more than stepping in parallel gains (README,
+    Performance). Either way the episodes are the same.
+    """
+    if setting is not None:
+        return setting
+    return workers if overlap or 1 < workers < cores else 0
+
+
 def git_commit() -> str | None:
     here = Path(__file__).resolve().parent
     try:
@@ -508,7 +519,7 @@ class Trainer:
                 EnvPool(
                     self.spec.env_id,
                     n_envs,
-                    processes=t.workers if t.workers > 1 or t.overlap else 0,
+                    processes=env_processes(t.env_processes, t.workers, t.overlap, available_cores()),
                     fast_obs=self.config.env.fast_obs,
                 ) as pool,
             ):
