@@ -54,11 +54,12 @@ class EnvSpec:
     horizon: int
 
 
-def make_env(env_id: str, render_mode: str | None = None, fast_obs: bool = False) -> gym.Env[Any, Any]:
+def make_env(env_id: str, render_mode: str | None = None, fast_obs: bool = False, **kwargs: Any) -> gym.Env[Any, Any]:
     """Make an env by id, or raise EnvError naming the Fetch ids or what API is missing.
 
     ``fast_obs`` wraps gymnasium-robotics' Fetch envs in :class:`herkit.fast_fetch.FastFetchObservations`
-    (bitwise-equal observations, faster); other envs are returned as they are.
+    (bitwise-equal observations, faster); other envs are returned as they are. ``kwargs`` go to
+    ``gym.make``.
     """
     register_envs()
     if env_id not in gym.registry:
@@ -66,7 +67,7 @@ def make_env(env_id: str, render_mode: str | None = None, fast_obs: bool = False
         hint = f" (did you mean {close[0]}?)" if close else ""
         raise EnvError(f"unknown env id {env_id!r}{hint}; the Fetch tasks are {', '.join(FETCH_IDS)}")
     try:
-        env = gym.make(env_id, render_mode=render_mode) if render_mode else gym.make(env_id)
+        env = gym.make(env_id, render_mode=render_mode, **kwargs) if render_mode else gym.make(env_id, **kwargs)
     except Exception as exc:  # gym.make raises many kinds for broken installs
         raise EnvError(f"cannot make {env_id}: {type(exc).__name__}: {exc}".splitlines()[0]) from None
     check_goal_env(env, env_id)

@@ -21,18 +21,25 @@ BACKEND_PACKAGES = {
 }
 
 
+# Closer and steeper than gymnasium-robotics' default (distance 2.5, elevation -14), so that the block,
+# the gripper and the red goal sphere are visible on the table top in a small GIF.
+FETCH_CAMERA = {"distance": 1.4, "azimuth": 135.0, "elevation": -45.0, "lookat": np.array([1.3, 0.75, 0.45])}
+
+
 class RenderError(RuntimeError):
     """Rendering is not possible here (missing backend) or the output is unsupported (user-facing)."""
 
 
 def _caption(frame: np.ndarray, text: str, ok: bool) -> np.ndarray:
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw, ImageFont
 
     image = Image.fromarray(frame)
     draw = ImageDraw.Draw(image)
-    width = max(8 * len(text), 120)
-    draw.rectangle([0, 0, width, 22], fill=(0, 0, 0))
-    draw.text((6, 5), text, fill=(120, 255, 120) if ok else (255, 140, 140))
+    size = max(12, frame.shape[0] // 22)  # still legible in a half-resolution GIF
+    font = ImageFont.load_default(size=size)
+    right = draw.textbbox((6, 4), text, font=font)[2]
+    draw.rectangle([0, 0, right + 6, size + 10], fill=(0, 0, 0))
+    draw.text((6, 4), text, fill=(120, 255, 120) if ok else (255, 140, 140), font=font)
     return np.asarray(image)
 
 
@@ -41,7 +48,8 @@ def render_episodes(policy: Policy, episodes: int, seed: int = 0) -> tuple[list[
     from herkit.envs import make_env
 
     backend = os.environ.setdefault("MUJOCO_GL", "egl")
-    env = make_env(policy.env_id, render_mode="rgb_array", fast_obs=True)
+    camera = {"default_camera_config": FETCH_CAMERA} if policy.env_id.startswith("Fetch") else {}
+    env = make_env(policy.env_id, render_mode="rgb_array", fast_obs=True, **camera)
     rng = np.random.default_rng([seed, 0xF11A])
     frames: list[np.ndarray] = []
     outcomes: list[bool] = []
@@ -57,7 +65,7 @@ def render_episodes(policy: Policy, episodes: int, seed: int = 0) -> tuple[list[
                     raise RenderError(f"{policy.env_id} returned no frame in rgb_array mode")
                 episode_frames.append(np.asarray(frame))
                 success = bool(info.get("is_success", 0.0))
-            text = f"{policy.env_id}  episode {i + 1}/{episodes}: {'success' if success else 'failure'}"
+            text = f"{policy.env_id} episode {i + 1}/{episodes}: {'success' if success else 'failure'}"
             frames += [_caption(f, text, success) for f in episode_frames]
             outcomes.append(success)
     except RenderError:
