@@ -254,6 +254,10 @@ def _stop_running(sweep: Sweep, grace_s: float = 600.0) -> None:
         except (subprocess.TimeoutExpired, KeyboardInterrupt):  # a second Ctrl-C: stop at once
             r.process.kill()
             r.process.wait()
+        if r.process.returncode == 0 and r.epochs_done() >= r.target:  # it finished just then
+            _finish(r, 0)
+            sweep.log(f"{r.name}: done")
+            continue
         r.process.log.close()
         r.state, r.ended, r.message = "interrupted", time.time(), "checkpointed; run the sweep again to resume"
         sweep.log(f"{r.name}: interrupted at epoch {r.epochs_done()}/{r.target}")
