@@ -53,6 +53,20 @@ def test_curves_and_report_numbers_exactly(tmp_path):
     assert (
         "| TD3+HER (1 worker) | 2 | 0.900 [" in md and "| DDPG+HER (1 worker) | 1 | 0.300 | - | - | 0.200 | 60 |" in md
     )
+    assert "not in the tables" not in md
+    runs_json = {
+        "FetchPush-v4/td3/s1": {"state": "done", "message": ""},
+        "FetchPush-v4/td3-demos/s2": {"state": "skipped", "message": "its demonstrator recorded no successes"},
+    }
+    (tmp_path / "sweep.json").write_text(json.dumps({"spec": "s.toml", "runs": runs_json}))
+    assert results.sweep_gaps([tmp_path]) == [
+        "- FetchPush-v4/td3-demos/s2: skipped (its demonstrator recorded no successes)"
+    ]
+    assert main(["report", str(tmp_path), "-o", str(tmp_path / "r.md")]) == 0
+    assert (
+        "Runs of the sweep not in the tables:\n\n- FetchPush-v4/td3-demos/s2: skipped"
+        in (tmp_path / "r.md").read_text()
+    )
 
 
 def test_plot_file_and_data(tmp_path):

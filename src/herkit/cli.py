@@ -278,7 +278,8 @@ def cmd_plot(args: argparse.Namespace) -> int:
 def cmd_report(args: argparse.Namespace) -> int:
     from herkit import results
 
-    text = results.report_markdown(results.report(results.find_runs(args.paths), args.metric))
+    rows = results.report(results.find_runs(args.paths), args.metric)
+    text = results.report_markdown(rows, results.sweep_gaps(args.paths))
     print(text)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

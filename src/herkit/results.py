@@ -274,7 +274,25 @@ def report(runs: list[Run], metric: str = "test/success_rate") -> list[ReportRow
     return rows
 
 
-def report_markdown(rows: list[ReportRow]) -> str:
+def sweep_gaps(paths: list[str | Path]) -> list[str]:
+    """Runs a sweep summary (``sweep.json`` in one of ``paths``) lists as not done, with the reason."""
+    lines = []
+    for root in map(Path, paths):
+        summary = root / "sweep.json"
+        if not summary.is_file():
+            continue
+        try:
+            runs = json.loads(summary.read_text())["runs"]
+        except (OSError, ValueError, KeyError) as exc:
+            raise ResultsError(f"{summary} is not a sweep summary: {exc}") from None
+        for name, run in runs.items():
+            if run.get("state") != "done":
+                reason = f" ({run['message']})" if run.get("message") else ""
+                lines.append(f"- {name}: {run.get('state')}{reason}")
+    return lines
+
+
+def report_markdown(rows: list[ReportRow], gaps: list[str] | None = None) -> str:
     lines = []
     for env in dict.fromkeys(r.env for r in rows):
         lines += [
@@ -296,4 +314,6 @@ def report_markdown(rows: list[ReportRow]) -> str:
                 f"{r.env_steps:,.0f} |"
             )
         lines.append("")
+    if gaps:
+        lines += ["Runs of the sweep not in the tables:", "", *gaps, ""]
     return "\n".join(lines)
