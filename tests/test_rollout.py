@@ -134,5 +134,6 @@ def test_env_processes_default_follows_the_cores():
     assert env_processes(None, 2, False, cores=2) == 0
     assert env_processes(None, 4, False, cores=16) == 4
     assert env_processes(None, 1, False, cores=16) == 0  # one worker gains nothing from a pipe
-    assert env_processes(None, 4, True, cores=2) == 4  # overlap needs worker processes
+    assert env_processes(None, 4, True, cores=2) == 1  # overlap: the learner keeps a core
+    assert env_processes(None, 4, True, cores=16) == 4
     assert env_processes(3, 4, False, cores=2) == 3

@@ -84,14 +84,17 @@ def versions() -> dict[str, str]:
 
 
 def env_processes(setting: int | None, workers: int, overlap: bool, cores: int) -> int:
-    """How many processes step the rollout envs: ``setting`` if given, else one per worker when
-    there are several and the cores outnumber them (or with overlap, which needs them), else 0 (the learner's own).
+    """How many processes step the rollout envs: ``setting`` if given; with overlap (which needs
+    them) one per worker up to the cores the learner leaves free; else one per worker when there
+    are several and the cores outnumber them, else 0 (the learner's own).
     Where cores are scarce the pipe round trips cost more than stepping in parallel gains (README,
-    Performance). Either way the episodes are the same.
+    Performance). Without overlap the episodes are the same either way.
     """
     if setting is not None:
         return setting
-    return workers if overlap or 1 < workers < cores else 0
+    if overlap:  # the learner keeps a core; the workers share the others
+        return min(workers, max(1, cores - 1))
+    return workers if 1 < workers < cores else 0
 
 
 def git_commit() -> str | None:
