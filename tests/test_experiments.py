@@ -38,13 +38,17 @@ def test_curves_and_report_numbers_exactly(tmp_path):
     assert td3.seeds == 2 and td3.x == [1.0, 2.0, 3.0]
     assert np.allclose(td3.center, [0.1, 0.5, 0.9])
     half = 12.706 * 0.1 * math.sqrt(2) / math.sqrt(2)  # t(0.975, 1) * sd / sqrt(n), sd = 0.1414
-    assert np.allclose(np.asarray(td3.high) - np.asarray(td3.center), half)
+    # the t-interval (half-width 1.27 with 2 seeds) is clipped to what a rate can be
+    assert np.allclose(td3.high, np.minimum(1.0, np.asarray(td3.center) + half))
+    assert np.allclose(td3.low, np.maximum(0.0, np.asarray(td3.center) - half)) and td3.low == [0.0, 0.0, 0.0]
+    loss = results.curves(runs, metric="loss/critic")["FetchPush-v4"]["TD3+HER (1 worker)"]
+    assert np.allclose(loss.low, 0.1) and np.allclose(loss.high, 0.1)  # no spread, nothing clipped
     iqr = results.curves(runs, band="iqr")["FetchPush-v4"]["TD3+HER (1 worker)"]
     assert np.allclose(iqr.center, [0.1, 0.5, 0.9]) and np.allclose(iqr.low, [0.05, 0.45, 0.85])
     rows = {r.variant: r for r in results.report(runs)}
     t = rows["TD3+HER (1 worker)"]
     assert t.seeds == 2 and t.final_success == pytest.approx(0.9)
-    assert t.final_ci_low == pytest.approx(0.9 - half) and t.final_ci_high == pytest.approx(0.9 + half)
+    assert t.final_ci_low == 0.0 and t.final_ci_high == 1.0  # 0.9 -+ 1.27, clipped to [0, 1]
     assert (t.first_epoch_50, t.first_epoch_90) == (2, 3)
     assert t.auc == pytest.approx(0.5) and t.wall_s == 30.0 and t.env_steps == 3000
     d = rows["DDPG+HER (1 worker)"]

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import os
 import signal
 import sys
 import time
@@ -435,6 +436,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("herkit: interrupted", file=sys.stderr)
         return EXIT_SIGINT
+    except BrokenPipeError:  # `herkit report ... | head`: the reader left; say nothing more
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
 
 
 if __name__ == "__main__":

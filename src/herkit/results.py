@@ -126,6 +126,11 @@ class Curve:
     per_seed: list[list[float]] = field(default_factory=list)
 
 
+def is_rate(metric: str) -> bool:
+    """Columns that hold a fraction in [0, 1] (success rates, the Q-filter pass share)."""
+    return metric.endswith("success_rate") or metric == "demo/q_filter_pass"
+
+
 def aggregate(values: np.ndarray, band: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per column of ``values`` (seeds x points): center and band, ignoring NaN (seeds that stopped early)."""
     stats = []
@@ -170,6 +175,8 @@ def curves(
                 values[i, : len(r.rows)] = [row[metric] for row in r.rows]
                 xs[i, : len(r.rows)] = [row[x_column] for row in r.rows]
             center, low, high = aggregate(values, band)
+            if is_rate(metric):  # a t-interval over few seeds runs past what a rate can be
+                low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
             out.setdefault(env, {})[variant] = Curve(
                 x=list(np.nanmean(xs, axis=0)),
                 center=list(center),
@@ -249,6 +256,9 @@ def report(runs: list[Run], metric: str = "test/success_rate") -> list[ReportRow
             finals = np.asarray([r.rows[-1][metric] for r in group])
             mean = float(finals.mean())
             half = t95(finals.size - 1) * float(finals.std(ddof=1)) / math.sqrt(finals.size) if finals.size > 1 else 0.0
+            low, high = mean - half, mean + half
+            if is_rate(metric):
+                low, high = max(0.0, low), min(1.0, high)
             center = np.asarray(c.center)
             epochs = np.asarray(c.x)
 
@@ -262,8 +272,8 @@ def report(runs: list[Run], metric: str = "test/success_rate") -> list[ReportRow
                     variant=variant,
                     seeds=len(group),
                     final_success=mean,
-                    final_ci_low=mean - half,
-                    final_ci_high=mean + half,
+                    final_ci_low=low,
+                    final_ci_high=high,
                     first_epoch_50=first(0.5),
                     first_epoch_90=first(0.9),
                     auc=float(np.nanmean(center)),
