@@ -106,10 +106,15 @@ def env_floor(env_id: str, steps: int = 20000) -> dict[str, float]:
     raw = env.unwrapped
     model, data = raw.model, raw.data  # type: ignore[attr-defined]
     substeps = int(getattr(raw, "n_substeps", 20))
-    start = time.perf_counter()
-    for _ in range(steps // substeps):
-        mujoco.mj_step(model, data, nstep=substeps)  # as the env steps its physics
-    rate = (steps // substeps) * substeps / (time.perf_counter() - start)
+    for _ in range(200):  # warm up: straight after a reset the first mj_steps ran ~3x slower here
+        env.step(env.action_space.sample())
+    rates = []
+    for _ in range(3):  # the best of three: a floor, not a typical rate
+        start = time.perf_counter()
+        for _ in range(steps // substeps):
+            mujoco.mj_step(model, data, nstep=substeps)  # as the env steps its physics
+        rates.append((steps // substeps) * substeps / (time.perf_counter() - start))
+    rate = max(rates)
     env.reset(seed=0)
     start = time.perf_counter()
     for _ in range(1000):
