@@ -95,35 +95,39 @@ def matmul_gflops(batch: int, dtype: torch.dtype, repeats: int = 200) -> float:
     return 2.0 * batch * 256 * 256 * repeats / (time.perf_counter() - start) / 1e9
 
 
-def env_floor(env_id: str, steps: int = 20000) -> dict[str, float]:
-    """Raw mj_step rate and the env-step rate it bounds (mj_step rate / substeps)."""
-    import mujoco
+def env_floor(env_id: str, steps: int = 2000) -> dict[str, float]:
+    """The physics share of real env steps: mj_step time inside ``steps`` random-action steps.
 
+    Timing mj_step on its own depends on the state it runs from (straight after a reset it ran ~3x
+    slower here; with the arm pressed into the table, slower than whole env steps), so this times
+    the env's own physics call along ordinary episodes (reset every 50 steps).
+    """
     from herkit.envs import make_env
 
     env = make_env(env_id)
-    env.reset(seed=0)
     raw = env.unwrapped
-    model, data = raw.model, raw.data  # type: ignore[attr-defined]
-    substeps = int(getattr(raw, "n_substeps", 20))
-    for _ in range(200):  # warm up: straight after a reset the first mj_steps ran ~3x slower here
-        env.step(env.action_space.sample())
-    rates = []
-    for _ in range(3):  # the best of three: a floor, not a typical rate
+    physics = raw._mujoco_step  # type: ignore[attr-defined]
+    spent = [0.0]
+
+    def timed(action: Any) -> None:
         start = time.perf_counter()
-        for _ in range(steps // substeps):
-            mujoco.mj_step(model, data, nstep=substeps)  # as the env steps its physics
-        rates.append((steps // substeps) * substeps / (time.perf_counter() - start))
-    rate = max(rates)
-    env.reset(seed=0)
+        physics(action)
+        spent[0] += time.perf_counter() - start
+
+    raw._mujoco_step = timed  # type: ignore[attr-defined]
+    substeps = int(getattr(raw, "n_substeps", 20))
     start = time.perf_counter()
-    for _ in range(1000):
+    for i in range(steps):
+        if i % 50 == 0:
+            env.reset(seed=i)
         env.step(env.action_space.sample())
+    total = time.perf_counter() - start
+    env.close()
     return {
-        "mj_step_per_s": rate,
+        "mj_step_per_s": steps * substeps / spent[0],
         "substeps": substeps,
-        "env_floor_steps_per_s": rate / substeps,
-        "env_steps_per_s_one_process": 1000 / (time.perf_counter() - start),
+        "env_floor_steps_per_s": steps / spent[0],
+        "env_steps_per_s_one_process": steps / total,
     }
 
 
