@@ -107,7 +107,8 @@ class TrainConfig:
     env_processes: int | None = _f(
         None,
         "processes the rollout envs step in; 0 = the learner's process (same data either way). Default: one per "
-        "worker when the machine has more cores than workers, else 0",
+        "worker with several workers and more cores than workers, else 0; with overlap, one per worker up to "
+        "cores - 1",
     )
     seed: int = _f(0, "random seed (networks, sampling, env resets)")
     device: str = _f("auto", "learner device: auto | cpu | cuda", choices=DEVICES)

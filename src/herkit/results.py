@@ -131,8 +131,11 @@ def is_rate(metric: str) -> bool:
     return metric.endswith("success_rate") or metric == "demo/q_filter_pass"
 
 
-def aggregate(values: np.ndarray, band: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per column of ``values`` (seeds x points): center and band, ignoring NaN (seeds that stopped early)."""
+def aggregate(values: np.ndarray, band: str, rate: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per column of ``values`` (seeds x points): center and band, ignoring NaN (seeds that stopped early).
+
+    ``rate``: the values are fractions, so the band is clipped to [0, 1] (a t-interval over few seeds
+    runs past what a rate can be)."""
     stats = []
     for column in values.T:
         col = column[np.isfinite(column)]
@@ -146,6 +149,8 @@ def aggregate(values: np.ndarray, band: str) -> tuple[np.ndarray, np.ndarray, np
             half = t95(col.size - 1) * float(col.std(ddof=1)) / math.sqrt(col.size) if col.size > 1 else 0.0
             stats.append((mean, mean - half, mean + half))
     center, low, high = (np.asarray(v) for v in zip(*stats, strict=True))
+    if rate:
+        low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
     return center, low, high
 
 
@@ -174,9 +179,7 @@ def curves(
             for i, r in enumerate(group):
                 values[i, : len(r.rows)] = [row[metric] for row in r.rows]
                 xs[i, : len(r.rows)] = [row[x_column] for row in r.rows]
-            center, low, high = aggregate(values, band)
-            if is_rate(metric):  # a t-interval over few seeds runs past what a rate can be
-                low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+            center, low, high = aggregate(values, band, is_rate(metric))
             out.setdefault(env, {})[variant] = Curve(
                 x=list(np.nanmean(xs, axis=0)),
                 center=list(center),
@@ -253,12 +256,8 @@ def report(runs: list[Run], metric: str = "test/success_rate") -> list[ReportRow
     for env, variants in data.items():
         for variant, c in variants.items():
             group = [r for r in runs if r.env_id == env and r.variant == variant]
-            finals = np.asarray([r.rows[-1][metric] for r in group])
-            mean = float(finals.mean())
-            half = t95(finals.size - 1) * float(finals.std(ddof=1)) / math.sqrt(finals.size) if finals.size > 1 else 0.0
-            low, high = mean - half, mean + half
-            if is_rate(metric):
-                low, high = max(0.0, low), min(1.0, high)
+            finals = np.asarray([[r.rows[-1][metric]] for r in group])  # seeds x 1 (each run's last row)
+            mean, low, high = (float(v[0]) for v in aggregate(finals, "ci", is_rate(metric)))
             center = np.asarray(c.center)
             epochs = np.asarray(c.x)
 
