@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import platform
 import statistics
 import sys
@@ -31,6 +30,8 @@ from typing import Any
 
 import numpy as np
 import torch
+
+from herkit.train import available_cores
 
 
 def time_herkit(env_id: str, workers: int, cycles: int, seed: int, extra: dict[str, Any]) -> dict[str, Any]:
@@ -270,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
             results.append(r)
     table = summarise(results, args.cycles)
     sb3_ran = not args.no_sb3
-    print(f"\n{args.env}, {args.cycles} cycles per epoch (paper 50), {len(os.sched_getaffinity(0))} cores")
+    print(f"\n{args.env}, {args.cycles} cycles per epoch (paper 50), {available_cores()} cores")
     print(
         f"{'contender':<14} {'s/epoch':>8} {'env steps/s':>12} {'updates/s':>10} {'batch':>6} "
         f"{'samples/s':>10} {'SB3 s / s':>9} {'samples/s vs SB3':>16}"
@@ -317,7 +318,7 @@ def main(argv: list[str] | None = None) -> int:
         steps = 5000 * workers
         bf16 = "precision=bf16" in t["name"]
         learner_floor = 2000 * e["bf16_floor_ms" if bf16 else "fp32_floor_ms"] / 1e3
-        cores = len(os.sched_getaffinity(0))
+        cores = available_cores()
         env_floor_s = (steps + 500 * workers) / env["env_floor_steps_per_s"] / min(workers, cores)
         floor = learner_floor + env_floor_s
         t["floor_epoch_s"] = floor
@@ -333,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
         "cycles": args.cycles,
         "repeats": args.repeats,
         "torch": torch.__version__,
-        "cores": len(os.sched_getaffinity(0)),
+        "cores": available_cores(),
         "machine": platform.platform(),
         "processor": platform.processor(),
         "python": sys.version.split()[0],
