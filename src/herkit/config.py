@@ -84,6 +84,11 @@ class AgentConfig:
     precision: str = _f(
         "fp32", "learner matmul precision: fp32 | bf16 (autocast; fp32 weights, losses)", choices=PRECISIONS
     )
+    fused_mlp: bool = _f(
+        True,
+        "CPU bf16: learner MLPs as oneDNN fused linear+ReLU with a hand-written backward "
+        "(the autocast maths, fewer passes over memory); false: PyTorch modules under autocast",
+    )
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,7 @@ from typing import Any
 import torch
 from torch import nn
 
-from herkit import losses
+from herkit import losses, mlp
 from herkit.config import AgentConfig, DemoConfig
 from herkit.envs import EnvSpec
 from herkit.networks import Actor, Critics
@@ -81,8 +81,11 @@ class Learner:
         horizon_return = 1.0 / (1.0 - self.gamma)
         self.clip_range = (-horizon_return, 0.0) if config.clip_return else None
         self.updates = 0
+        bf16 = config.precision == "bf16"
+        # bf16 on the CPU: herkit.mlp's fused kernels cast inside; elsewhere autocast does.
+        self._fused = torch.bfloat16 if bf16 and config.fused_mlp and device.type == "cpu" and mlp.available() else None
         self._autocast: Any = (
-            (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if config.precision == "bf16" else nullcontext
+            (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if bf16 and self._fused is None else nullcontext
         )
 
     def update(self, batch: TensorBatch) -> dict[str, torch.Tensor]:
@@ -94,16 +97,16 @@ class Learner:
         cfg = self.config
         with torch.no_grad(), self._autocast():
             next_action = losses.smoothed_target_action(
-                self.actor_target(batch.next_inputs),
+                self.actor_target(batch.next_inputs, self._fused),
                 cfg.target_noise or 0.0,
                 cfg.target_noise_clip,
                 self.spec.max_action,
                 self.generator,
             )
-            next_q = self.critic_target(batch.next_inputs, next_action).float()
+            next_q = self.critic_target(batch.next_inputs, next_action, fused=self._fused).float()
         target = losses.critic_target(batch.reward, next_q, self.gamma, self.clip_range)
         with self._autocast():
-            q = self.critic(batch.inputs, batch.action).float()
+            q = self.critic(batch.inputs, batch.action, fused=self._fused).float()
         critic_loss = losses.critic_loss(q, target)
         self._step(self.critic_opt, critic_loss, self.critic)
         metrics = {"loss/critic": critic_loss.detach(), "q/mean": q.detach()[0].mean()}
@@ -111,8 +114,8 @@ class Learner:
         if self.updates % (cfg.policy_delay or 1) == 0:
             # Only Q1, and no gradients for the critic's weights: the actor step needs neither.
             with self._autocast(), frozen(self.critic):
-                action = self.actor(batch.inputs)
-                q_pi = self.critic.q1(batch.inputs, action).float()
+                action = self.actor(batch.inputs, self._fused)
+                q_pi = self.critic.q1(batch.inputs, action, self._fused).float()
             actor_loss = losses.actor_loss(q_pi, action.float(), self.spec.max_action, cfg.action_l2)
             if batch.is_demo is not None and self.demos is not None:
                 actor_loss, demo_metrics = self._with_bc(actor_loss, batch, action.float(), q_pi)
@@ -136,7 +139,7 @@ class Learner:
         mask = None
         if self.demos.q_filter:
             with torch.no_grad(), self._autocast():
-                q_demo = self.critic.q1(batch.inputs[demo], batch.action[demo]).float()
+                q_demo = self.critic.q1(batch.inputs[demo], batch.action[demo], self._fused).float()
             mask = losses.q_filter_mask(q_demo, q_pi.detach()[demo])
         bc = losses.bc_loss(action[demo], batch.action[demo], mask)
         total = (self.demos.rl_weight or 0.0) * rl_loss + (self.demos.bc_weight or 0.0) * bc

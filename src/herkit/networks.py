@@ -3,6 +3,10 @@
 Weights use Xavier-uniform init and zero biases, as Baselines' HER did. The
 twin critics are one module with stacked weights, so both run as one batched
 matmul per layer (``torch.baddbmm``) instead of two networks.
+
+``forward(..., fused=dtype)`` runs the same network through :mod:`herkit.mlp` (the
+learner's CPU path: oneDNN fused linear+ReLU, matmuls in ``dtype``); ``fused=None`` is
+plain PyTorch (the policy, CUDA, autocast).
 """
 
 from __future__ import annotations
@@ -11,6 +15,8 @@ import math
 
 import torch
 from torch import nn
+
+from herkit import mlp
 
 
 class Actor(nn.Module):
@@ -31,8 +37,13 @@ class Actor(nn.Module):
                 nn.init.xavier_uniform_(m.weight)
                 nn.init.zeros_(m.bias)
 
-    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
-        return self.max_action * torch.tanh(self.net(inputs))
+    def forward(self, inputs: torch.Tensor, fused: torch.dtype | None = None) -> torch.Tensor:
+        if fused is None:
+            return self.max_action * torch.tanh(self.net(inputs))
+        linears = self.net[0::2]  # Linear, ReLU, ..., Linear
+        weights = [m.weight.t().unsqueeze(0) for m in linears]  # (1, in, out) views
+        biases = [m.bias.view(1, 1, -1) for m in linears]
+        return self.max_action * torch.tanh(mlp.ensemble_mlp(inputs, weights, biases, fused)[0])
 
 
 class EnsembleLinear(nn.Module):
@@ -60,14 +71,27 @@ class Critics(nn.Module):
         self.hidden = nn.ModuleList(EnsembleLinear(n, a, b) for a, b in zip(widths[:-1], widths[1:], strict=True))
         self.head = EnsembleLinear(n, hidden_size, 1)
 
-    def forward(self, inputs: torch.Tensor, action: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
+    def forward(
+        self,
+        inputs: torch.Tensor,
+        action: torch.Tensor,
+        members: slice = slice(None),
+        fused: torch.dtype | None = None,
+    ) -> torch.Tensor:
         x = torch.cat([inputs, action / self.max_action], dim=-1)
+        if fused is not None:
+            layers = [*self.hidden, self.head]
+            if members == slice(None):
+                weights, biases = [m.weight for m in layers], [m.bias for m in layers]
+            else:
+                weights, biases = [m.weight[members] for m in layers], [m.bias[members] for m in layers]
+            return mlp.ensemble_mlp(x, weights, biases, fused).squeeze(-1)
         n = len(range(self.n)[members])
         x = x.unsqueeze(0).expand(n, *x.shape)
         for layer in self.hidden:
             x = torch.relu(layer(x, members))
         return self.head(x, members).squeeze(-1)
 
-    def q1(self, inputs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+    def q1(self, inputs: torch.Tensor, action: torch.Tensor, fused: torch.dtype | None = None) -> torch.Tensor:
         """The first critic only, shape (batch,): what the actor maximises (as in TD3)."""
-        return self(inputs, action, slice(0, 1))[0]
+        return self(inputs, action, slice(0, 1), fused)[0]
