@@ -23,7 +23,7 @@ from herkit import __version__
 
 EXIT_USAGE, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 2, 1, 130, 143
 # Settings that may change when a run is resumed (they do not change what is learned).
-RESUMABLE_OVERRIDES = {"epochs", "device", "threads", "env_processes"}
+RESUMABLE_OVERRIDES = {"epochs", "device", "threads", "env_processes", "fused_mlp"}
 
 
 class UsageError(Exception):
