@@ -41,12 +41,16 @@ def time_herkit(env_id: str, workers: int, cycles: int, seed: int, extra: dict[s
     settings = {"env_id": env_id, "workers": workers, "epochs": 1, "cycles": cycles, "seed": seed}
     config = make_config({**settings, "device": "cpu", "save_buffer": False, **extra})
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = Trainer(config, Path(tmp) / "run", echo=lambda s: None)
-        threads = torch.get_num_threads()
-        start = time.perf_counter()
-        rows = trainer.run()
-        total = time.perf_counter() - start
-    row = rows[-1]
+        if config.train.processes > 1:  # several ranks: time the CLI, take rank 0's epoch from its CSV
+            row, total = _time_cli(config, Path(tmp) / "run")
+            threads = max(1, available_cores() // config.train.processes)
+        else:
+            trainer = Trainer(config, Path(tmp) / "run", echo=lambda s: None)
+            threads = torch.get_num_threads()
+            start = time.perf_counter()
+            rows = trainer.run()
+            total = time.perf_counter() - start
+            row = rows[-1]
     tag = "".join(f" {k}={v}" for k, v in extra.items())
     return {
         "name": f"herkit w{workers}{tag}",
@@ -58,6 +62,22 @@ def time_herkit(env_id: str, workers: int, cycles: int, seed: int, extra: dict[s
         "breakdown_s": {k[5:-2]: v for k, v in row.items() if k.startswith("time/")},
         "torch_threads": threads,
     }
+
+
+def _time_cli(config: Any, run_dir: Path) -> tuple[dict[str, Any], float]:
+    """One epoch of ``herkit train`` with the config's processes; (its CSV row, its epoch_s)."""
+    import csv
+    import subprocess
+
+    from herkit.config import describe
+
+    spec = run_dir.with_suffix(".toml")
+    spec.write_text(describe(config))
+    cmd = [sys.executable, "-m", "herkit", "train", "--config", str(spec), "--out", str(run_dir)]
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    with open(run_dir / "progress.csv") as f:
+        row = {k: float(v) if v not in ("", None) else float("nan") for k, v in list(csv.DictReader(f))[-1].items()}
+    return row, row["epoch_s"]
 
 
 def update_flops(

@@ -179,10 +179,27 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
+    from herkit import distributed
+
+    world = distributed.from_env()  # several processes under torchrun, else one
+    if world.size > 1:
+        distributed.init(world, distributed.device_for(world, getattr(args, "device", None) or "auto"))
+    clean = False
+    try:
+        code = _train(args, world)
+        clean = True
+        return code
+    finally:
+        distributed.shutdown(clean)
+
+
+def _train(args: argparse.Namespace, world: Any) -> int:
+    from herkit import distributed
     from herkit.config import describe, load_file, make_config, resolve
     from herkit.envs import probe
-    from herkit.train import Interrupted, Trainer, default_run_dir, load_resume_state
+    from herkit.train import Interrupted, Trainer, default_run_dir, load_resume_state, processes_of
 
+    say = print if world.main else (lambda *a, **k: None)
     overrides = _overrides(args)
     if args.resume:
         if args.config:
@@ -193,10 +210,12 @@ def cmd_train(args: argparse.Namespace) -> int:
                 f"--resume cannot change {', '.join(fixed)} (only {', '.join(sorted(RESUMABLE_OVERRIDES))})"
             )
         run_dir = Path(args.resume)
-        saved, state = load_resume_state(run_dir)
+        if world.size == 1 and (n := processes_of(run_dir)) > 1:  # a --processes run: start its ranks again
+            return distributed.launch(n, args.argv)
+        saved, state = load_resume_state(run_dir, world)
         config = make_config({**_flat(saved), **overrides})
-        trainer = Trainer(config, run_dir, resume_state=state)
-        print(f"resuming {run_dir} after epoch {trainer.progress.epoch} (cycle {trainer.progress.cycle})", flush=True)
+        trainer = Trainer(config, run_dir, resume_state=state, world=world)
+        say(f"resuming {run_dir} after epoch {trainer.progress.epoch} (cycle {trainer.progress.cycle})", flush=True)
     else:
         file_overrides = load_file(args.config) if args.config else {}
         config = make_config({**file_overrides, **overrides})
@@ -204,22 +223,31 @@ def cmd_train(args: argparse.Namespace) -> int:
             spec, _ = probe(config.env.env_id)
             print(describe(resolve(config, spec.horizon)))
             return 0
-        run_dir = Path(config.train.out) if config.train.out else default_run_dir(config)
+        # Rank 0 names the run (the default name has a time stamp); the others write under it too.
+        run_dir = distributed.broadcast_object(Path(config.train.out) if config.train.out else default_run_dir(config))
         if (run_dir / "checkpoints" / "latest.pt").exists():
             raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
-        trainer = Trainer(config, run_dir)
-    trainer.write_run_files()
+        if world.size == 1 and config.train.processes > 1:
+            spec, _ = probe(config.env.env_id)  # bad settings fail here once, not in every rank
+            resolve(config, spec.horizon)
+            # Every rank must write under the same name, so a default one is fixed here.
+            out = [] if config.train.out else ["--out", str(run_dir)]
+            return distributed.launch(config.train.processes, [*args.argv, *out])
+        trainer = Trainer(config, run_dir, world=world)
+    if world.main:
+        trainer.write_run_files()
     cfg = trainer.config
-    print(
+    processes = f", {world.size} processes" if world.size > 1 else ""
+    say(
         f"herkit {__version__}: {cfg.agent.algo.upper()}+HER on {cfg.env.env_id}, {cfg.train.epochs} epochs x "
-        f"{cfg.train.cycles} cycles, workers {cfg.train.workers} (batch {cfg.total_batch_size}), "
+        f"{cfg.train.cycles} cycles, workers {cfg.train.workers} (batch {cfg.total_batch_size}{processes}), "
         f"device {trainer.device}, seed {cfg.train.seed}\nrun directory: {run_dir}",
         flush=True,
     )
     try:
         rows = trainer.run()
     except Interrupted as stop:
-        print(
+        say(
             f"stopped by {stop}; checkpoint written to {run_dir / 'checkpoints' / 'latest.pt'}; "
             f"continue with: herkit train --resume {run_dir}",
             file=sys.stderr,
@@ -227,7 +255,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         return EXIT_SIGTERM if stop.signum == 15 else EXIT_SIGINT
     if rows:
         best = max(reversed(rows), key=lambda r: r["test/success_rate"])  # the latest of ties, as best.pt
-        print(
+        say(
             f"done: final test success {rows[-1]['test/success_rate']:.3f}, best {best['test/success_rate']:.3f} "
             f"(epoch {best['epoch']}), {rows[-1]['wall_s']:.0f} s; run written to {run_dir}"
         )
@@ -403,6 +431,7 @@ def main(argv: list[str] | None = None) -> int:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)  # what `--processes N` relaunches
     if args.command is None:
         parser.print_help()
         return EXIT_USAGE

@@ -115,9 +115,17 @@ class TrainConfig:
         "worker with several workers and more cores than workers, else 0; with overlap, one per worker up to "
         "cores - 1",
     )
+    processes: int = _f(
+        1,
+        "training processes on this machine (torch.distributed): each steps workers / processes of the workers "
+        "into its own buffer and the processes average gradients, as Baselines' MPI workers did; under torchrun, "
+        "torchrun's process count is used instead",
+    )
     seed: int = _f(0, "random seed (networks, sampling, env resets)")
     device: str = _f("auto", "learner device: auto | cpu | cuda", choices=DEVICES)
-    threads: int | None = _f(None, "torch CPU threads for the learner (default: all cores; with overlap, one fewer)")
+    threads: int | None = _f(
+        None, "torch CPU threads per learner (default: its share of the cores; with overlap, one fewer)"
+    )
     out: str | None = _f(None, "run directory (default runs/ENV-ALGO-sSEED-TIMESTAMP)")
     save_buffer: bool = _f(True, "snapshot the replay buffer with each checkpoint (needed for exact resume)")
 
@@ -330,8 +338,10 @@ def validate(config: Config) -> None:
             raise ConfigError(f"{name} must be in [0, 1{']' if closed_high else ')'}, got {value}")
 
     t, a, h = config.train, config.agent, config.her
-    for name in ("batch_size", "batches_per_cycle", "buffer_size", "rollouts_per_worker", "workers"):
+    for name in ("batch_size", "batches_per_cycle", "buffer_size", "rollouts_per_worker", "workers", "processes"):
         positive(name, getattr(t, name))
+    if t.workers % t.processes:
+        raise ConfigError(f"workers ({t.workers}) must split evenly over processes ({t.processes})")
     positive("epochs", t.epochs, allow_zero=True)
     positive("cycles", t.cycles)
     positive("test_rollouts", t.test_rollouts, allow_zero=True)

@@ -53,12 +53,15 @@ def read_progress(path: Path) -> list[dict[str, float]]:
 class TensorBoard:
     """Scalars per epoch; on resume, events after the resumed epoch are purged, never duplicated."""
 
-    def __init__(self, directory: Path, purge_step: int | None) -> None:
+    def __init__(self, directory: Path | None, purge_step: int | None) -> None:
+        """``directory=None`` logs nothing (the ranks other than 0 of a distributed run)."""
         from torch.utils.tensorboard import SummaryWriter
 
-        self.writer = SummaryWriter(str(directory), purge_step=purge_step)
+        self.writer = SummaryWriter(str(directory), purge_step=purge_step) if directory is not None else None
 
     def log(self, row: dict[str, Any]) -> None:
+        if self.writer is None:
+            return
         step = int(row["epoch"])
         for key, value in row.items():
             if key != "epoch" and isinstance(value, (int, float)) and math.isfinite(value):
@@ -66,7 +69,8 @@ class TensorBoard:
         self.writer.flush()
 
     def close(self) -> None:
-        self.writer.close()
+        if self.writer is not None:
+            self.writer.close()
 
 
 def summary_line(row: dict[str, Any], epochs: int) -> str:

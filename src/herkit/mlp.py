@@ -44,6 +44,7 @@ class _EnsembleMLP(torch.autograd.Function):
         weights = [w.to(dtype) for w in params[0::2]]
         biases = [b.to(dtype) for b in params[1::2]]
         n, depth = weights[0].shape[0], len(weights)
+        assert _linear_pointwise is not None, "check herkit.mlp.available() first"
         h = [x.to(dtype)] * n
         activations = [h[0]]  # layer inputs, stacked (n, batch, width) after the first
         for layer in range(depth):

@@ -40,7 +40,7 @@ class Actor(nn.Module):
     def forward(self, inputs: torch.Tensor, fused: torch.dtype | None = None) -> torch.Tensor:
         if fused is None:
             return self.max_action * torch.tanh(self.net(inputs))
-        linears = self.net[0::2]  # Linear, ReLU, ..., Linear
+        linears = [m for m in self.net if isinstance(m, nn.Linear)]
         weights = [m.weight.t().unsqueeze(0) for m in linears]  # (1, in, out) views
         biases = [m.bias.view(1, 1, -1) for m in linears]
         return self.max_action * torch.tanh(mlp.ensemble_mlp(inputs, weights, biases, fused)[0])

@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 import torch
+
+Reduce = Callable[[np.ndarray], np.ndarray]  # sums a statistic over processes (herkit.distributed.all_sum)
 
 
 class Normalizer:
@@ -20,11 +24,15 @@ class Normalizer:
         self.mean = np.zeros(size, np.float32)
         self.std = np.ones(size, np.float32)
 
-    def update(self, x: np.ndarray) -> None:
+    def update(self, x: np.ndarray, reduce: Reduce | None = None) -> None:
+        """Add ``x``'s statistics; with ``reduce``, every process's (Baselines' MPI normaliser)."""
         x = np.asarray(x, np.float64).reshape(-1, self.size)
-        self.sum += x.sum(axis=0)
-        self.sumsq += np.square(x).sum(axis=0)
-        self.count += x.shape[0]
+        stats = np.concatenate([x.sum(axis=0), np.square(x).sum(axis=0), [x.shape[0]]])
+        if reduce is not None:
+            stats = reduce(stats)
+        self.sum += stats[: self.size]
+        self.sumsq += stats[self.size : 2 * self.size]
+        self.count += int(stats[-1])
         self._recompute()
 
     def _recompute(self) -> None:
@@ -65,9 +73,9 @@ class InputNormalizer:
         self.obs = Normalizer(obs_dim, eps, clip_norm)
         self.goal = Normalizer(goal_dim, eps, clip_norm)
 
-    def update(self, obs: np.ndarray, goal: np.ndarray) -> None:
-        self.obs.update(np.clip(obs, -self.clip_obs, self.clip_obs))
-        self.goal.update(np.clip(goal, -self.clip_obs, self.clip_obs))
+    def update(self, obs: np.ndarray, goal: np.ndarray, reduce: Reduce | None = None) -> None:
+        self.obs.update(np.clip(obs, -self.clip_obs, self.clip_obs), reduce)
+        self.goal.update(np.clip(goal, -self.clip_obs, self.clip_obs), reduce)
 
     def __call__(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Clip raw values, normalise, clip again, concatenate: shape (..., obs_dim + goal_dim)."""

@@ -10,6 +10,9 @@ checkpoints.
 Interrupts (Ctrl-C, SIGTERM) stop at the next cycle boundary with a checkpoint
 of the exact state there; ``--resume`` continues from it. A SIGKILL loses at
 most the epoch in progress: the last epoch-end checkpoint resumes exactly.
+
+Under torchrun each process trains its share of the workers (herkit.distributed);
+the ranks agree at every cycle boundary whether to stop, so they checkpoint together.
 """
 
 from __future__ import annotations
@@ -31,8 +34,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from herkit import checkpoint, demos
+from herkit import checkpoint, demos, distributed
 from herkit.config import Config, ConfigError, describe, from_dict, resolve
+from herkit.distributed import SINGLE, World
 from herkit.envs import probe
 from herkit.her import Transitions, concat_transitions, sample_transitions
 from herkit.learner import Learner, TensorBatch
@@ -66,7 +70,7 @@ def available_cores() -> int:
 def resolve_device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if name == "cuda" and not torch.cuda.is_available():
+    if name.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError("--device cuda, but torch sees no CUDA device (is this the CPU build of torch?)")
     return torch.device(name)
 
@@ -160,24 +164,49 @@ class Trainer:
         run_dir: Path,
         resume_state: dict[str, Any] | None = None,
         echo: Callable[[str], None] = print,
+        world: World = SINGLE,
     ) -> None:
         self.spec, self.reward_fn = probe(config.env.env_id)
         self.config = resolve(config, self.spec.horizon)
-        self.run_dir, self.echo = run_dir, echo
-        self.device = resolve_device(self.config.train.device)
+        self.world = world
+        self.run_dir, self.echo = run_dir, (echo if world.main else lambda _: None)
+        self.device = resolve_device(distributed.device_for(world, self.config.train.device))
         cfg, t = self.config, self.config.train
+        if t.workers % world.size:
+            raise ConfigError(f"--workers {t.workers} does not split over {world.size} processes")
+        if world.size > 1 and cfg.demos.record_demos:
+            raise ConfigError("--record-demos records one process's test episodes; run it without torchrun")
+        self.local_workers = t.workers // world.size
+        self.batch_rows = cfg.total_batch_size // world.size  # this rank's share of every learner batch
+        self.demo_rows = cfg.total_demo_batch // world.size
+        self.cores = max(1, available_cores() // world.local_size)  # this rank's share of the machine
         # Set every time (torch's thread count is process-wide): all cores, or with overlap one
         # fewer, so the env workers stepping beside the learner do not fight it for cores.
-        torch.set_num_threads(t.threads or max(1, available_cores() - (1 if t.overlap else 0)))
+        torch.set_num_threads(t.threads or max(1, self.cores - (1 if t.overlap else 0)))
         torch.set_flush_denormal(True)  # denormals slow the CPU update down measurably
-        seeds = np.random.SeedSequence(t.seed).spawn(len(STREAMS))
+        # Rank 0 draws what a single process would; the others their own streams.
+        seeds = np.random.SeedSequence(t.seed if world.rank == 0 else [t.seed, world.rank]).spawn(len(STREAMS))
         self.rngs = {name: np.random.default_rng(s) for name, s in zip(STREAMS, seeds, strict=True)}
         self.demo_set: demos.DemoSet | None = None
         self.demo_buffer: ReplayBuffer | None = None
         if cfg.demos.demos:
             self.demo_set, self.demo_buffer = self._load_demos()
         demo_cfg = cfg.demos if self.demo_set is not None else None
-        self.learner = Learner(self.spec, cfg.agent, self.device, seed=t.seed, demos=demo_cfg)
+        self.learner = Learner(
+            self.spec,
+            cfg.agent,
+            self.device,
+            seed=t.seed,
+            demos=demo_cfg,
+            grad_hook=distributed.average_gradients if world.size > 1 else None,
+        )
+        if world.size > 1:  # the same networks everywhere; each rank its own target-smoothing noise
+            ln = self.learner
+            distributed.broadcast_tensors(
+                [*ln.actor.parameters(), *ln.critic.parameters(), *ln.actor_target.parameters()]
+                + list(ln.critic_target.parameters())
+            )
+            ln.generator.manual_seed(t.seed + 1 + 1_000_003 * world.rank)
         self.normalizer = InputNormalizer(
             self.spec.obs_dim, self.spec.goal_dim, cfg.agent.clip_obs, cfg.agent.norm_eps, cfg.agent.clip_norm
         )
@@ -186,7 +215,8 @@ class Trainer:
         self.exploration = Exploration(t.noise_eps, t.random_eps, self.spec.max_action)
         self.progress = Progress()
         self.accumulator = EpochAccumulator()
-        self.stop_signal: int | None = None
+        self.stop_signal: int | None = None  # what this process's signal handler saw
+        self.stop_now: int | None = None  # the signal every rank agreed at the last boundary to stop on
         self.pending_rngs: dict[str, Any] | None = None  # RNG states before an overlapped collection
         self.timers = Timers()
         self.buffer_file: str | None = None
@@ -242,6 +272,7 @@ class Trainer:
             "torch_rng": torch.get_rng_state(),
             "progress": dataclasses.asdict(self.progress),
             "accumulator": self.accumulator.state_dict(),
+            "world": {"rank": self.world.rank, "size": self.world.size},
             "buffer": {
                 "file": self.buffer_file if buffer_sha else None,
                 "sha256": buffer_sha,
@@ -253,6 +284,8 @@ class Trainer:
         saved = state["config"]["env"]["env_id"]
         if saved != self.spec.env_id:
             raise checkpoint.CheckpointError(f"checkpoint is for {saved}, not {self.spec.env_id}")
+        if state.get("world", {"size": 1})["size"] != self.world.size:
+            raise checkpoint.CheckpointError(f"checkpoint is from a run of {state['world']['size']} processes")
         self.learner.load_state_dict(state["learner"])
         self.normalizer.load_state_dict(state["policy"]["normalizer"])
         for name, rng in self.rngs.items():
@@ -266,7 +299,7 @@ class Trainer:
             self.recorded = demos.select(saved, saved.epochs <= self.progress.epoch)
         info = state["buffer"]
         if info["file"]:
-            arrays = checkpoint.load_arrays(self.run_dir / "checkpoints" / info["file"], info["sha256"])
+            arrays = checkpoint.load_arrays(checkpoint_dir(self.run_dir, self.world) / info["file"], info["sha256"])
             self.buffer.load_state_arrays(arrays)
             self.buffer_file = info["file"]
         else:
@@ -286,7 +319,7 @@ class Trainer:
             ) from None
 
     def _save_checkpoint(self, best: bool) -> None:
-        ckpt_dir = self.run_dir / "checkpoints"
+        ckpt_dir = checkpoint_dir(self.run_dir, self.world)
         sha = None
         if self.config.train.save_buffer:
             # Name the snapshot by position; keep the previous one so latest.prev.pt stays resumable.
@@ -296,7 +329,7 @@ class Trainer:
         else:
             previous, self.buffer_file = None, None
         checkpoint.save(ckpt_dir / "latest.pt", self.state_dict(sha))
-        if best:  # the policy and state at the best test success; no buffer snapshot
+        if best and self.world.main:  # the policy and state at the best test success; no buffer snapshot
             checkpoint.save(ckpt_dir / "best.pt", self.state_dict(None))
         self._prune_buffers(ckpt_dir, keep={self.buffer_file, previous})
 
@@ -349,7 +382,7 @@ class Trainer:
 
     def _sample(self) -> tuple[Transitions, np.ndarray | None]:
         """A learner batch: replay rows, then (with demos) ``total_demo_batch`` demo rows, and the demo mask."""
-        h, total, n_demo = self.config.her, self.config.total_batch_size, self.config.total_demo_batch
+        h, total, n_demo = self.config.her, self.batch_rows, self.demo_rows
         prob, rng = h.replay_prob or 0.0, self.rngs["sample"]
         replay = self.buffer.sample(total - n_demo, h.replay_strategy, prob, self.reward_fn, rng)
         if self.demo_buffer is None:
@@ -386,7 +419,7 @@ class Trainer:
             self.reward_fn,
             self.rngs["sample"],
         )
-        self.normalizer.update(tr.obs, tr.goal)
+        self.normalizer.update(tr.obs, tr.goal, distributed.all_sum if self.world.size > 1 else None)
 
     def _collect(self, pool: EnvPool) -> EpisodeBatch:
         """This cycle's exploring episodes: stepped now, or (overlap) those started last cycle."""
@@ -426,7 +459,7 @@ class Trainer:
         with self.timers("sample"):
             self.buffer.store(batch.episodes, self.rngs["sample"])
             self._update_normalizer(batch.episodes)
-        self.progress.env_steps += pool.n_envs * self.spec.horizon
+        self.progress.env_steps += pool.n_envs * self.spec.horizon * self.world.size
         self.accumulator.add({"train/success_rate": float(batch.success.mean(dtype=np.float64))})
         for _ in range(t.batches_per_cycle):
             with self.timers("sample"):
@@ -439,14 +472,18 @@ class Trainer:
                 self.learner.update_targets()
         losses = {k: self.accumulator.mean(k) for k in ("loss/critic", "loss/actor") if k in self.accumulator.counts}
         bad = {k: v for k, v in losses.items() if not np.isfinite(v)}
-        if bad:
+        # One collective per cycle: every rank learns whether any rank saw a bad loss or a signal.
+        any_bad, signum = distributed.all_max(np.array([bool(bad), self.stop_signal or 0]))
+        if any_bad:
+            what = ", ".join(f"{k}={v}" for k, v in bad.items()) if bad else "losses on another rank"
             raise TrainingError(
-                f"non-finite {', '.join(f'{k}={v}' for k, v in bad.items())} at epoch {self.progress.epoch + 1}, "
+                f"non-finite {what} at epoch {self.progress.epoch + 1}, "
                 f"cycle {self.progress.cycle + 1}; stopped, last good checkpoint kept in {self.run_dir / 'checkpoints'}"
             )
+        self.stop_now = int(signum) or None
 
     def _test(self, pool: EnvPool) -> tuple[float, float]:
-        n = self.config.train.workers * self.config.train.test_rollouts
+        n = self.local_workers * self.config.train.test_rollouts
         if n == 0:
             return float("nan"), float("nan")
         test_timers = Timers()
@@ -454,7 +491,10 @@ class Trainer:
         self.timers.seconds["test"] += sum(test_timers.seconds.values())
         if self.recorded is not None:
             self._record(result)
-        return float(result.success.mean(dtype=np.float64)), float(result.returns.mean(dtype=np.float64))
+        # Every rank tests as many episodes: the mean over ranks is the mean over all episodes.
+        means = np.array([result.success.mean(dtype=np.float64), result.returns.mean(dtype=np.float64)])
+        success, returns = distributed.all_sum(means) / self.world.size
+        return float(success), float(returns)
 
     def _finish_epoch(self, pool: EnvPool, epoch_start: float) -> dict[str, Any]:
         test_success, test_return = self._test(pool)
@@ -482,6 +522,12 @@ class Trainer:
             row["demo/q_filter_pass"] = acc.mean("demo/q_filter_pass")
         if self.recorded is not None:
             row["demos/recorded"] = self.recorded.n_episodes
+        if self.world.size > 1:  # the run's numbers, not rank 0's: means (and the buffer total) over ranks
+            names: tuple[str, ...] = ("train/success_rate", "loss/critic", "loss/actor", "q/mean")
+            keys = [k for k in (*names, "demo/bc_loss", "demo/q_filter_pass") if k in row]
+            values = distributed.all_sum(np.array([row[k] for k in keys] + [row["buffer/episodes"]]))
+            row.update({k: float(v) / self.world.size for k, v in zip(keys, values[:-1], strict=True)})
+            row["buffer/episodes"] = int(values[-1])
         self.accumulator = EpochAccumulator()
         # Where the epoch's time went; the checkpoint and log time of an epoch shows in the next row.
         row.update({f"time/{k}_s": round(v, 3) for k, v in sorted(self.timers.pop().items())})
@@ -492,7 +538,9 @@ class Trainer:
             self.progress.best_success = test_success
         with self.timers("checkpoint"):
             self.save_checkpoint(best=best)
-            write_progress(self.run_dir / "progress.csv", self.progress.rows)
+            if self.world.main:
+                write_progress(self.run_dir / "progress.csv", self.progress.rows)
+        self.stop_now = int(distributed.all_max(np.array([self.stop_signal or 0]))[0]) or None
         return row
 
     def write_run_files(self, argv: list[str] | None = None) -> None:
@@ -512,17 +560,19 @@ class Trainer:
     def run(self) -> list[dict[str, Any]]:
         """Train to ``epochs``; returns the progress rows. Raises Interrupted / TrainingError."""
         t = self.config.train
-        if self.progress.rows:
+        main = self.world.main
+        if self.progress.rows and main:
             write_progress(self.run_dir / "progress.csv", self.progress.rows)  # drop rows past the checkpoint
-        tb = TensorBoard(self.run_dir / "tb", purge_step=self.progress.epoch + 1 if self.progress.epoch else None)
-        n_envs = t.workers * t.rollouts_per_worker
+        purge = self.progress.epoch + 1 if self.progress.epoch else None
+        tb = TensorBoard(self.run_dir / "tb" if main else None, purge_step=purge)
+        n_envs = self.local_workers * t.rollouts_per_worker
         try:
             with (
                 self._signals(),
                 EnvPool(
                     self.spec.env_id,
                     n_envs,
-                    processes=env_processes(t.env_processes, t.workers, t.overlap, available_cores()),
+                    processes=env_processes(t.env_processes, self.local_workers, t.overlap, self.cores),
                     fast_obs=self.config.env.fast_obs,
                 ) as pool,
             ):
@@ -534,7 +584,7 @@ class Trainer:
                         desc=f"epoch {self.progress.epoch + 1}/{t.epochs}",
                         unit="cycle",
                         leave=False,
-                        disable=None,
+                        disable=None if main else True,
                         file=sys.stderr,
                     )
                     while self.progress.cycle < (t.cycles or 0):
@@ -542,28 +592,68 @@ class Trainer:
                             self._cycle(pool)
                         self.progress.cycle += 1
                         bar.update(1)
-                        if self.stop_signal is not None:
+                        if self.stop_now is not None:
                             bar.close()
                             self._drop_pending(pool)
                             self.progress.wall_s += time.perf_counter() - epoch_start
                             self.save_checkpoint()
-                            raise Interrupted(self.stop_signal)
+                            raise Interrupted(self.stop_now)
                     bar.close()
                     with self._checkpoint_on_worker_failure(epoch_start):
                         row = self._finish_epoch(pool, epoch_start)
                     tb.log(row)
                     self.echo(summary_line(row, t.epochs))
-                    if self.stop_signal is not None:
-                        raise Interrupted(self.stop_signal)
+                    if self.stop_now is not None:
+                        raise Interrupted(self.stop_now)
         finally:
             tb.close()
         return self.progress.rows
 
 
-def load_resume_state(run_dir: Path) -> tuple[Config, dict[str, Any]]:
-    """The config and state to resume ``run_dir`` from its latest good checkpoint."""
-    path = run_dir / "checkpoints" / "latest.pt"
+def checkpoint_dir(run_dir: Path, world: World = SINGLE) -> Path:
+    """Rank 0's checkpoints (the ones eval, render and load_policy read), or another rank's own."""
+    return run_dir / "checkpoints" if world.rank == 0 else run_dir / "checkpoints" / f"rank{world.rank}"
+
+
+def processes_of(run_dir: Path) -> int:
+    """How many processes trained ``run_dir`` (from rank 0's latest checkpoint)."""
     if not run_dir.is_dir():
         raise checkpoint.CheckpointError(f"no run directory at {run_dir}")
+    state = checkpoint.load(checkpoint_dir(run_dir) / "latest.pt")
+    return int(state.get("world", {}).get("size", 1))
+
+
+def load_resume_state(run_dir: Path, world: World = SINGLE) -> tuple[Config, dict[str, Any]]:
+    """The config and state to resume ``run_dir`` from its latest good checkpoint.
+
+    Under torchrun the ranks must resume from the same cycle boundary. A kill while they were
+    writing can leave some a checkpoint ahead; those fall back to their previous one.
+    """
+    if not run_dir.is_dir():
+        raise checkpoint.CheckpointError(f"no run directory at {run_dir}")
+    path = checkpoint_dir(run_dir, world) / "latest.pt"
+    if world.rank > 0 and not path.exists() and not path.with_name("latest.prev.pt").exists():
+        path = checkpoint_dir(run_dir) / "latest.pt"  # no checkpoint of this rank: rank 0's says why
     state = checkpoint.load(path)
+    trained_by = int(state.get("world", {}).get("size", 1))
+    if trained_by != world.size:  # every rank sees this before the first collective
+        raise checkpoint.CheckpointError(
+            f"{run_dir} was trained by {trained_by} process(es); resume it with as many "
+            f"(herkit train --resume starts them itself), not {world.size}"
+        )
+    if world.size == 1:
+        return from_dict(state["config"]), state
+
+    def position(s: dict[str, Any]) -> tuple[int, int]:
+        return int(s["progress"]["epoch"]), int(s["progress"]["cycle"])
+
+    common = min(distributed.gather_objects(position(state)))
+    previous = path.with_name("latest.prev.pt")
+    if position(state) != common and previous.exists():
+        state = checkpoint.load(previous)
+    positions = distributed.gather_objects(position(state))
+    if len(set(positions)) > 1:
+        raise checkpoint.CheckpointError(
+            f"the ranks' checkpoints in {run_dir} are at different points (epoch, cycle): {positions}"
+        )
     return from_dict(state["config"]), state

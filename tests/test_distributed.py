@@ -1,0 +1,208 @@
+"""Training over several processes (torch.distributed, gloo): collectives, the learner step, the CLI."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import torch
+import torch.distributed as dist
+import torch.multiprocessing as mp
+
+from herkit import distributed
+from herkit.config import make_config, resolve
+from herkit.envs import EnvSpec
+from herkit.learner import Learner, TensorBatch
+from herkit.normalizer import InputNormalizer
+from tests.conftest import QUICK, herkit_cmd, run_herkit
+from tests.test_cli import rows, wait_for_line
+
+SPEC = EnvSpec("Toy-v0", obs_dim=5, goal_dim=3, action_dim=2, max_action=1.0, horizon=10)
+
+
+def test_world_from_torchrun_environment():
+    assert distributed.from_env({}) == distributed.SINGLE
+    assert distributed.from_env({"WORLD_SIZE": "1", "RANK": "0"}).main
+    w = distributed.from_env({"WORLD_SIZE": "4", "RANK": "3", "LOCAL_RANK": "1", "LOCAL_WORLD_SIZE": "2"})
+    assert (w.rank, w.size, w.local_rank, w.local_size, w.main) == (3, 4, 1, 2, False)
+
+
+def test_single_process_collectives_are_identities():
+    x = np.array([1.0, 2.5])
+    assert np.array_equal(distributed.all_sum(x), x) and np.array_equal(distributed.all_max(x), x)
+    assert distributed.broadcast_object("run") == "run" and distributed.gather_objects(3) == [3]
+    p = torch.nn.Parameter(torch.ones(3))
+    p.grad = torch.full((3,), 2.0)
+    distributed.average_gradients([p])
+    assert torch.equal(p.grad, torch.full((3,), 2.0))
+
+
+def full_batch(n=64):
+    g = torch.Generator().manual_seed(5)
+    return TensorBatch(
+        torch.randn(n, 8, generator=g),
+        torch.randn(n, 8, generator=g),
+        torch.rand(n, 2, generator=g) * 2 - 1,
+        -torch.randint(0, 2, (n,), generator=g).float(),
+    )
+
+
+def halves(batch, rank):
+    n = batch.inputs.shape[0] // 2
+    rows_ = slice(rank * n, (rank + 1) * n)
+    return TensorBatch(batch.inputs[rows_], batch.next_inputs[rows_], batch.action[rows_], batch.reward[rows_])
+
+
+def learner(grad_hook=None):
+    cfg = resolve(make_config({"algo": "ddpg", "hidden_size": 16}), SPEC.horizon)
+    return Learner(SPEC, cfg.agent, torch.device("cpu"), seed=0, grad_hook=grad_hook)
+
+
+def _rank_main(rank, init_file, out_dir):
+    torch.set_num_threads(1)
+    dist.init_process_group("gloo", init_method=f"file://{init_file}", rank=rank, world_size=2)
+    try:
+        x = np.array([rank + 1.0, 10.0 * rank])
+        sums, maxes = distributed.all_sum(x), distributed.all_max(x)
+        gathered = distributed.gather_objects(("rank", rank))
+        named = distributed.broadcast_object(f"from {rank}")
+        # each rank normalises its own data; the statistics must be those of both ranks' data
+        data = np.random.default_rng(rank).normal(size=(7 + rank, 8)).astype(np.float32)
+        norm = InputNormalizer(5, 3, 200.0, 0.01, 5.0)
+        norm.update(data[:, :5], data[:, 5:], distributed.all_sum)
+        # one learner step on half the batch each, gradients averaged
+        ln = learner(distributed.average_gradients)
+        for _ in range(3):
+            ln.update(halves(full_batch(), rank))
+        torch.save(
+            {
+                "sums": sums,
+                "maxes": maxes,
+                "gathered": gathered,
+                "named": named,
+                "norm": norm.state_dict(),
+                "actor": ln.actor.state_dict(),
+                "critic": ln.critic.state_dict(),
+            },
+            os.path.join(out_dir, f"rank{rank}.pt"),
+        )
+    finally:
+        dist.destroy_process_group()
+
+
+def test_two_ranks_sum_stats_and_take_the_full_batch_step(tmp_path):
+    mp.spawn(_rank_main, args=(str(tmp_path / "init"), str(tmp_path)), nprocs=2, join=True)
+    r0, r1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=False) for r in (0, 1))
+    assert np.array_equal(r0["sums"], [3.0, 10.0]) and np.array_equal(r1["maxes"], [2.0, 10.0])
+    assert r0["gathered"] == r1["gathered"] == [("rank", 0), ("rank", 1)]
+    assert r0["named"] == r1["named"] == "from 0"
+    # the normaliser saw both ranks' rows, 7 + 8
+    both = np.concatenate([np.random.default_rng(r).normal(size=(7 + r, 8)).astype(np.float32) for r in (0, 1)])
+    ref = InputNormalizer(5, 3, 200.0, 0.01, 5.0)
+    ref.update(both[:, :5], both[:, 5:])
+    for part in ("obs", "goal"):
+        assert r0["norm"][part]["count"] == r1["norm"][part]["count"] == 15
+        torch.testing.assert_close(r0["norm"][part]["sum"], ref.state_dict()[part]["sum"])
+        torch.testing.assert_close(r1["norm"][part]["sumsq"], ref.state_dict()[part]["sumsq"])
+    # both ranks hold the same networks, and they are those of one learner stepping on the whole batch
+    single = learner()
+    for _ in range(3):
+        single.update(full_batch())
+    for key, value in single.critic.state_dict().items():
+        assert torch.equal(r0["critic"][key], r1["critic"][key])
+        torch.testing.assert_close(r0["critic"][key], value, rtol=1e-4, atol=1e-5)
+    for key, value in single.actor.state_dict().items():
+        assert torch.equal(r0["actor"][key], r1["actor"][key])
+        torch.testing.assert_close(r0["actor"][key], value, rtol=1e-4, atol=1e-5)
+    assert not torch.equal(learner().actor.net[0].weight, single.actor.net[0].weight)  # it did move
+
+
+def ckpt(run, rank):
+    sub = "" if rank == 0 else f"rank{rank}/"
+    return torch.load(run / "checkpoints" / f"{sub}latest.pt", weights_only=True)
+
+
+TWO = ("--workers", "2", "--processes", "2")
+
+
+def test_processes_run_keeps_ranks_identical_and_counts_everything(tmp_path):
+    run = tmp_path / "run"
+    r = run_herkit("train", *QUICK, *TWO, "--epochs", "2", "--out", str(run))
+    assert r.returncode == 0, r.stderr
+    assert "(batch 512, 2 processes)" in r.stdout and r.stdout.count("epoch 2/2") == 1  # rank 0 talks
+    a, b = ckpt(run, 0), ckpt(run, 1)
+    assert a["world"] == {"rank": 0, "size": 2} and b["world"] == {"rank": 1, "size": 2}
+    for part in ("actor", "critic", "actor_target", "critic_target"):
+        for key, value in a["learner"][part].items():
+            assert torch.equal(value, b["learner"][part][key]), (part, key)
+    assert a["learner"]["updates"] == b["learner"]["updates"] == 2 * 2 * 5
+    assert not torch.equal(a["learner"]["generator"], b["learner"]["generator"])  # own smoothing noise
+    assert a["rngs"]["env"] != b["rngs"]["env"]  # own episodes
+    norm_a, norm_b = a["policy"]["normalizer"]["obs"], b["policy"]["normalizer"]["obs"]
+    assert torch.equal(norm_a["sum"], norm_b["sum"])
+    # 2 epochs x 2 cycles x 2 ranks x 2 episodes x 50 steps: the normaliser counts both ranks' transitions
+    assert norm_a["count"] == 2 * 2 * 2 * 2 * 50
+    progress = rows(run)
+    assert [int(p["env_steps"]) for p in progress] == [400, 800]
+    assert [int(p["buffer/episodes"]) for p in progress] == [8, 16]
+    assert not (run / "checkpoints" / "rank1" / "best.pt").exists()
+    again = tmp_path / "again"
+    assert run_herkit("train", *QUICK, *TWO, "--epochs", "2", "--out", str(again)).returncode == 0
+    assert rows(again) == progress  # deterministic
+
+
+def test_ctrl_c_stops_every_rank_at_one_boundary_and_resumes_exactly(tmp_path):
+    reference = tmp_path / "ref"
+    assert run_herkit("train", *QUICK, *TWO, "--epochs", "3", "--out", str(reference)).returncode == 0
+    run = tmp_path / "run"
+    proc = subprocess.Popen(
+        herkit_cmd("train", *QUICK, *TWO, "--epochs", "3", "--out", str(run)),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    wait_for_line(proc, "epoch 1/3")
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGINT)  # what a terminal's Ctrl-C delivers: to the launcher only
+    assert proc.wait(timeout=60) == 130
+    assert "checkpoint written" in proc.stderr.read()
+    positions = [(ckpt(run, r)["progress"]["epoch"], ckpt(run, r)["progress"]["cycle"]) for r in (0, 1)]
+    assert positions[0] == positions[1] and positions[0] >= (1, 0)
+    r = run_herkit("train", "--resume", str(run))  # relaunches two ranks by itself
+    assert r.returncode == 0, r.stderr
+    assert rows(run) == rows(reference)
+
+
+def test_a_rank_one_checkpoint_behind_resumes_both_from_the_common_point(tmp_path):
+    reference = tmp_path / "ref"
+    assert run_herkit("train", *QUICK, *TWO, "--epochs", "3", "--out", str(reference)).returncode == 0
+    run = tmp_path / "run"
+    assert run_herkit("train", *QUICK, *TWO, "--epochs", "2", "--out", str(run)).returncode == 0
+    # as if rank 1 was killed while writing its epoch-2 checkpoint, between moving the old one to
+    # latest.prev.pt and putting the new one in place
+    (run / "checkpoints" / "rank1" / "latest.pt").unlink()
+    r = run_herkit("train", "--resume", str(run), "--epochs", "3")
+    assert r.returncode == 0, r.stderr
+    assert "resuming" in r.stdout and "after epoch 1" in r.stdout
+    assert rows(run) == rows(reference)
+
+
+def test_resume_with_another_process_count_says_how(tmp_path):
+    run = tmp_path / "run"
+    assert run_herkit("train", *QUICK, "--workers", "2", "--epochs", "1", "--out", str(run)).returncode == 0
+    code = "import sys; from herkit.distributed import launch; sys.exit(launch(2, sys.argv[1:]))"
+    r = subprocess.run(
+        [sys.executable, "-c", code, "train", "--resume", str(run)], capture_output=True, text=True, timeout=300
+    )
+    assert r.returncode == 2
+    assert "trained by 1 process(es); resume it with as many" in r.stderr
+
+
+def test_workers_must_split_over_processes(capsys):
+    from herkit.cli import main
+
+    assert main(["train", *QUICK, "--workers", "3", "--processes", "2"]) == 2
+    assert "workers (3) must split evenly over processes (2)" in capsys.readouterr().err
