@@ -206,3 +206,27 @@ def test_workers_must_split_over_processes(capsys):
 
     assert main(["train", *QUICK, "--workers", "3", "--processes", "2"]) == 2
     assert "workers (3) must split evenly over processes (2)" in capsys.readouterr().err
+
+
+def test_a_dead_rank_ends_the_run_and_the_last_checkpoint_resumes_exactly(tmp_path):
+    reference = tmp_path / "ref"
+    assert run_herkit("train", *QUICK, *TWO, "--epochs", "3", "--out", str(reference)).returncode == 0
+    run = tmp_path / "run"
+    proc = subprocess.Popen(
+        herkit_cmd("train", *QUICK, *TWO, "--epochs", "3", "--out", str(run)),
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+    wait_for_line(proc, "epoch 1/3")
+    ranks = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
+    assert len(ranks) == 2
+    os.kill(int(ranks[1]), signal.SIGKILL)
+    killed = time.monotonic()
+    assert proc.wait(timeout=120) != 0
+    assert time.monotonic() - killed < 60  # the other rank did not hang in a collective
+    assert subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True).returncode == 1  # none left
+    r = run_herkit("train", "--resume", str(run))
+    assert r.returncode == 0, r.stderr
+    assert rows(run) == rows(reference)

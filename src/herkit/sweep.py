@@ -166,6 +166,7 @@ def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Call
 
 def _command(run: SweepRun, threads: int) -> list[str]:
     base = [sys.executable, "-m", "herkit", "train"]
+    threads = max(1, threads // int(run.settings.get("processes") or 1))  # --threads is per process
     if (run.out / "checkpoints" / "latest.pt").exists():
         run.resumed = True
         return [
