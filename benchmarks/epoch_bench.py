@@ -282,6 +282,8 @@ def main(argv: list[str] | None = None) -> int:
     for rep in range(args.repeats):
         for workers in args.workers:
             for variant in variants:
+                if workers % int(variant.get("processes", base.get("processes", 1))):
+                    continue  # workers split over processes: e.g. processes=2 times only even worker counts
                 r = time_herkit(args.env, workers, args.cycles, args.seed + rep, {**base, **variant})
                 print(f"[{rep + 1}/{args.repeats}] {r['name']}: {r['seconds']:.1f} s", flush=True)
                 results.append(r)

@@ -39,11 +39,18 @@ def main(argv: list[str] | None = None) -> int:
     results.plot(data, Path(args.out), args.metric)
     env = next(iter(data))
     auc = {label: [float(np.nanmean(s)) for s in data[env][label].per_seed] for label in args.labels}
+
+    def first_at(curve: np.ndarray, level: float = 0.5) -> int | None:
+        hits = np.flatnonzero(np.asarray(curve) >= level)
+        return int(hits[0]) + 1 if hits.size else None
+
+    half = {label: [first_at(s) for s in data[env][label].per_seed] for label in args.labels}
     print(f"{env}, {args.metric}, first {args.epochs or 'all'} epochs")
     for label in args.labels:
         c = data[env][label]
         print(f"  {label:<10} seeds {c.seeds}: mean per epoch " + " ".join(f"{v:.3f}" for v in c.center))
         print(f"  {'':<10} mean over epochs per seed: " + ", ".join(f"{a:.3f}" for a in auc[label]))
+        print(f"  {'':<10} first epoch >= 0.5 per seed: " + ", ".join(str(e or "-") for e in half[label]))
     base, var = np.asarray(auc[args.labels[0]]), np.asarray(auc[args.labels[1]])
     spread = max(float(base.max() - base.min()), float(var.max() - var.min()), 1e-9)
     gap = abs(float(var.mean() - base.mean()))
@@ -56,6 +63,7 @@ def main(argv: list[str] | None = None) -> int:
                 "metric": args.metric,
                 "epochs": args.epochs,
                 "auc_per_seed": auc,
+                "first_epoch_at_half_per_seed": half,
                 "gap": gap,
                 "spread": spread,
                 "verdict": verdict,
