@@ -131,8 +131,10 @@ def test_bf16_learner_fused_tracks_autocast_learner(algo):
 def test_fp32_learner_and_missing_kernels_use_plain_modules(monkeypatch):
     cfg = resolve(make_config({"precision": "fp32"}), 10)
     assert Learner(SPEC, cfg.agent, torch.device("cpu"), seed=0)._fused is None
-    monkeypatch.setattr(mlp, "_linear_pointwise", None)
     cfg = resolve(make_config({"precision": "bf16"}), 10)
+    assert Learner(SPEC, cfg.agent, torch.device("cpu"), seed=0)._fused is None  # opt-in
+    monkeypatch.setattr(mlp, "_linear_pointwise", None)
+    cfg = resolve(make_config({"precision": "bf16", "fused_mlp": True}), 10)
     ln = Learner(SPEC, cfg.agent, torch.device("cpu"), seed=0)
     assert ln._fused is None  # falls back to autocast
     assert torch.isfinite(ln.update(random_batch())["loss/critic"])

@@ -85,9 +85,9 @@ class AgentConfig:
         "fp32", "learner matmul precision: fp32 | bf16 (autocast; fp32 weights, losses)", choices=PRECISIONS
     )
     fused_mlp: bool = _f(
-        True,
-        "CPU bf16: learner MLPs as oneDNN fused linear+ReLU with a hand-written backward "
-        "(the autocast maths, fewer passes over memory); false: PyTorch modules under autocast",
+        False,
+        "CPU bf16: learner MLPs as oneDNN fused linear+ReLU with a hand-written backward (bitwise the "
+        "autocast maths; faster updates on one thread at batch 1024, no faster per epoch here: README)",
     )
 
 
