@@ -334,7 +334,10 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     def terminate(signum: int, frame: object) -> None:
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, terminate)  # `kill` stops the runs the way Ctrl-C does
+    # `kill` stops the runs the way Ctrl-C does. SIGINT too is set here, not left to Python: a process
+    # started in the background by a script inherits SIGINT ignored, and `kill -INT` would do nothing.
+    signal.signal(signal.SIGTERM, terminate)
+    signal.signal(signal.SIGINT, terminate)
     try:
         bad = sweep.run(spec)
     except KeyboardInterrupt:
