@@ -16,8 +16,8 @@ from herkit.config import make_config, resolve
 from herkit.envs import EnvSpec
 from herkit.learner import Learner, TensorBatch
 from herkit.normalizer import InputNormalizer
-from tests.conftest import QUICK, herkit_cmd, run_herkit
-from tests.test_cli import rows, wait_for_line
+from tests.conftest import QUICK, run_herkit
+from tests.test_cli import rows, start, wait_for_line
 
 SPEC = EnvSpec("Toy-v0", obs_dim=5, goal_dim=3, action_dim=2, max_action=1.0, horizon=10)
 
@@ -157,13 +157,7 @@ def test_ctrl_c_stops_every_rank_at_one_boundary_and_resumes_exactly(tmp_path):
     reference = tmp_path / "ref"
     assert run_herkit("train", *QUICK, *TWO, "--epochs", "3", "--out", str(reference)).returncode == 0
     run = tmp_path / "run"
-    proc = subprocess.Popen(
-        herkit_cmd("train", *QUICK, *TWO, "--epochs", "3", "--out", str(run)),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
+    proc = start("train", *QUICK, *TWO, "--epochs", "3", "--out", str(run))
     wait_for_line(proc, "epoch 1/3")
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)  # what a terminal's Ctrl-C delivers: to the launcher only
@@ -212,13 +206,7 @@ def test_a_dead_rank_ends_the_run_and_the_last_checkpoint_resumes_exactly(tmp_pa
     reference = tmp_path / "ref"
     assert run_herkit("train", *QUICK, *TWO, "--epochs", "3", "--out", str(reference)).returncode == 0
     run = tmp_path / "run"
-    proc = subprocess.Popen(
-        herkit_cmd("train", *QUICK, *TWO, "--epochs", "3", "--out", str(run)),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-    )
+    proc = start("train", *QUICK, *TWO, "--epochs", "3", "--out", str(run))
     wait_for_line(proc, "epoch 1/3")
     ranks = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
     assert len(ranks) == 2

@@ -108,22 +108,22 @@ def average_gradients(params: Iterable[torch.nn.Parameter]) -> None:
         offset += g.numel()
 
 
-def all_sum(values: np.ndarray) -> np.ndarray:
-    """Elementwise sum over the ranks, in float64 (the input itself for one process)."""
+def _all_reduce(values: np.ndarray, op: Any) -> np.ndarray:
     if not dist.is_initialized():
         return np.asarray(values, np.float64)
     t = torch.from_numpy(np.asarray(values, np.float64).copy())
-    dist.all_reduce(t)
+    dist.all_reduce(t, op=op)
     return t.numpy()
+
+
+def all_sum(values: np.ndarray) -> np.ndarray:
+    """Elementwise sum over the ranks, in float64 (the input itself for one process)."""
+    return _all_reduce(values, dist.ReduceOp.SUM)
 
 
 def all_max(values: np.ndarray) -> np.ndarray:
     """Elementwise maximum over the ranks (flags that any rank raised: a signal, a bad loss)."""
-    if not dist.is_initialized():
-        return np.asarray(values, np.float64)
-    t = torch.from_numpy(np.asarray(values, np.float64).copy())
-    dist.all_reduce(t, op=dist.ReduceOp.MAX)
-    return t.numpy()
+    return _all_reduce(values, dist.ReduceOp.MAX)
 
 
 def broadcast_tensors(tensors: Iterable[torch.Tensor]) -> None:

@@ -81,10 +81,9 @@ class Critics(nn.Module):
         x = torch.cat([inputs, action / self.max_action], dim=-1)
         if fused is not None:
             layers = [*self.hidden, self.head]
-            if members == slice(None):
-                weights, biases = [m.weight for m in layers], [m.bias for m in layers]
-            else:
-                weights, biases = [m.weight[members] for m in layers], [m.bias[members] for m in layers]
+            full = members == slice(None)  # slicing anyway would add an autograd node per parameter
+            weights = [m.weight if full else m.weight[members] for m in layers]
+            biases = [m.bias if full else m.bias[members] for m in layers]
             return mlp.ensemble_mlp(x, weights, biases, fused).squeeze(-1)
         n = len(range(self.n)[members])
         x = x.unsqueeze(0).expand(n, *x.shape)
