@@ -229,3 +229,18 @@ def test_overlap_is_deterministic_and_resumes_exactly_from_epoch_ends(tmp_path):
     plain = tmp_path / "plain"
     assert run_herkit("train", *QUICK, "--seed", "3", "--epochs", "1", "--out", str(plain)).returncode == 0
     assert rows(plain)[0] != rows(tmp_path / "a")[0]  # the data flow differs from the default
+
+
+def test_stop_at_success_ends_the_run_and_resume_keeps_it_finished(tmp_path):
+    out = tmp_path / "run"
+    # Any test success rate is >= 0: the run stops after its first epoch, successfully.
+    r = run_herkit("train", *QUICK, "--epochs", "3", "--stop-at-success", "0", "--out", str(out))
+    assert r.returncode == 0, r.stderr
+    assert len(rows(out)) == 1 and "reached test success 0.0 at epoch 1" in r.stdout
+    again = run_herkit("train", "--resume", str(out), "--epochs", "3")
+    assert again.returncode == 0, again.stderr
+    assert len(rows(out)) == 1  # solved: nothing more to train
+    # Lifting the threshold on resume continues the run to its epochs.
+    more = run_herkit("train", "--resume", str(out), "--epochs", "2", "--stop-at-success", "none")
+    assert more.returncode == 0, more.stderr
+    assert len(rows(out)) == 2

@@ -249,3 +249,20 @@ def children_of(pid):
         if int(fields[1]) == pid and fields[0] != "Z":
             found.append(int(stat.parent.name))
     return found
+
+
+def test_sweep_run_finished_by_epochs_or_by_reaching_its_success_target(tmp_path):
+    from herkit.logger import write_progress
+
+    run = sweep.SweepRun("FetchReach-v4", "v", 1, tmp_path, {}, target=5, stop_at_success=0.9)
+    assert not run.finished()  # no progress yet
+    write_progress(tmp_path / "progress.csv", [{"epoch": 1, "test/success_rate": 0.5}])
+    assert not run.finished()
+    write_progress(
+        tmp_path / "progress.csv", [{"epoch": 1, "test/success_rate": 0.5}, {"epoch": 2, "test/success_rate": 0.9}]
+    )
+    assert run.finished()
+    run.stop_at_success = None
+    assert not run.finished()  # 2 of 5 epochs
+    run.target = 2
+    assert run.finished()

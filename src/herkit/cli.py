@@ -23,7 +23,7 @@ from herkit import __version__
 
 EXIT_USAGE, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 2, 1, 130, 143
 # Settings that may change when a run is resumed (they do not change what is learned).
-RESUMABLE_OVERRIDES = {"epochs", "device", "threads", "env_processes", "fused_mlp"}
+RESUMABLE_OVERRIDES = {"epochs", "stop_at_success", "device", "threads", "env_processes", "fused_mlp"}
 
 
 class UsageError(Exception):
@@ -255,6 +255,8 @@ def _train(args: argparse.Namespace, world: Any) -> int:
         return EXIT_SIGTERM if stop.signum == 15 else EXIT_SIGINT
     if rows:
         best = max(reversed(rows), key=lambda r: r["test/success_rate"])  # the latest of ties, as best.pt
+        if trainer.solved():
+            say(f"reached test success {cfg.train.stop_at_success} at epoch {rows[-1]['epoch']}: stopping")
         say(
             f"done: final test success {rows[-1]['test/success_rate']:.3f}, best {best['test/success_rate']:.3f} "
             f"(epoch {best['epoch']}), {rows[-1]['wall_s']:.0f} s; run written to {run_dir}"

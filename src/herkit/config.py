@@ -94,6 +94,9 @@ class AgentConfig:
 @dataclass(frozen=True)
 class TrainConfig:
     epochs: int = _f(50, "training epochs")
+    stop_at_success: float | None = _f(
+        None, "stop after the first epoch whose test success rate reaches this (e.g. 0.9); default: all epochs"
+    )
     cycles: int | None = _f(None, "cycles per epoch (default 50; 10 on FetchReach, as in Baselines)")
     rollouts_per_worker: int = _f(2, "training episodes per worker per cycle")
     batches_per_cycle: int = _f(40, "gradient updates per cycle")
@@ -369,6 +372,7 @@ def validate(config: Config) -> None:
     unit("polyak", a.polyak)
     unit("replay_prob", h.replay_prob)
     unit("random_eps", t.random_eps)
+    unit("stop_at_success", t.stop_at_success)
     d = config.demos
     positive("demo_batch", d.demo_batch, allow_zero=True)
     positive("bc_weight", d.bc_weight, allow_zero=True)

@@ -33,6 +33,7 @@ from pathlib import Path
 from typing import Any
 
 from herkit.config import ConfigError, flatten, make_config
+from herkit.logger import read_progress
 from herkit.train import available_cores
 
 RUN_INFO = "sweep_run.json"
@@ -50,6 +51,7 @@ class SweepRun:
     out: Path
     settings: dict[str, Any]
     target: int = 0  # epochs the run should reach (from its settings)
+    stop_at_success: float | None = None  # or stop once test success reaches this
     teacher: SweepRun | None = None
     state: str = "queued"  # queued, running, done, failed, skipped
     message: str = ""
@@ -68,6 +70,18 @@ class SweepRun:
         except OSError:
             return 0
         return max(0, len(lines) - 1)
+
+    def finished(self) -> bool:
+        """All target epochs done, or stopped on reaching ``stop_at_success``."""
+        if self.epochs_done() >= self.target:
+            return True
+        if self.stop_at_success is None:
+            return False
+        try:
+            rows = read_progress(self.out / "progress.csv")
+        except OSError:
+            return False
+        return bool(rows) and rows[-1]["test/success_rate"] >= self.stop_at_success
 
     def last_success(self) -> str:
         try:
@@ -105,8 +119,9 @@ def _read_spec(path: Path) -> dict[str, Any]:
     raise SweepError(f"sweep spec must be .toml or .yaml: {path}")
 
 
-def target_epochs(settings: dict[str, Any]) -> int:
-    return int(make_config(settings).train.epochs)
+def _targets(settings: dict[str, Any]) -> tuple[int, float | None]:
+    train = make_config(settings).train
+    return int(train.epochs), train.stop_at_success
 
 
 def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Callable[[str], None] = print) -> Sweep:
@@ -154,7 +169,8 @@ def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Call
             for name in order:
                 v = {k: x for k, x in variants[name].items() if k != "demos_from"}
                 settings = {**defaults, **flatten(v, source=name), "env_id": env, "seed": int(seed)}
-                run = SweepRun(env, name, int(seed), out / env / name / f"s{seed}", settings, target_epochs(settings))
+                epochs, stop_at = _targets(settings)
+                run = SweepRun(env, name, int(seed), out / env / name / f"s{seed}", settings, epochs, stop_at)
                 if name in teachers.values():
                     run.settings["record_demos"] = True
                 if name in teachers:
@@ -224,7 +240,7 @@ def status_line(sweep: Sweep) -> str:
 def run(sweep: Sweep, poll_s: float = 1.0) -> int:
     """Run every queued run, at most ``jobs`` at a time; returns the number of failed or skipped runs."""
     for r in sweep.runs:
-        if r.epochs_done() >= r.target:
+        if r.finished():
             r.state, r.message = "done", "finished earlier"
     done_before = sum(r.state == "done" for r in sweep.runs)
     if done_before:
@@ -255,7 +271,7 @@ def _stop_running(sweep: Sweep, grace_s: float = 600.0) -> None:
         except (subprocess.TimeoutExpired, KeyboardInterrupt):  # a second Ctrl-C: stop at once
             r.process.kill()
             r.process.wait()
-        if r.process.returncode == 0 and r.epochs_done() >= r.target:  # it finished just then
+        if r.process.returncode == 0 and r.finished():  # it finished just then
             _finish(r, 0)
             sweep.log(f"{r.name}: done")
             continue

@@ -543,6 +543,10 @@ class Trainer:
         self.stop_now = int(distributed.all_max(np.array([self.stop_signal or 0]))[0]) or None
         return row
 
+    def solved(self) -> bool:
+        """The last epoch's test success reached ``stop_at_success`` (the run is finished)."""
+        return solved(self.progress.rows, self.config.train.stop_at_success)
+
     def write_run_files(self, argv: list[str] | None = None) -> None:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         meta = {
@@ -576,7 +580,7 @@ class Trainer:
                     fast_obs=self.config.env.fast_obs,
                 ) as pool,
             ):
-                while self.progress.epoch < t.epochs:
+                while self.progress.epoch < t.epochs and not self.solved():
                     epoch_start = time.perf_counter()
                     bar = tqdm(
                         total=t.cycles,
@@ -608,6 +612,11 @@ class Trainer:
         finally:
             tb.close()
         return self.progress.rows
+
+
+def solved(rows: list[dict[str, Any]], stop_at_success: float | None) -> bool:
+    """Whether a run with these progress rows stopped on reaching ``stop_at_success``."""
+    return stop_at_success is not None and bool(rows) and rows[-1]["test/success_rate"] >= stop_at_success
 
 
 def checkpoint_dir(run_dir: Path, world: World = SINGLE) -> Path:
