@@ -39,25 +39,35 @@ def test_single_process_collectives_are_identities():
     assert torch.equal(p.grad, torch.full((3,), 2.0))
 
 
-def full_batch(n=64):
+def full_batch(n=64, demo=False):
+    """With ``demo``, the last 8 rows of each half are demo rows (as each rank's sampler puts them)."""
     g = torch.Generator().manual_seed(5)
+    is_demo = None
+    if demo:
+        is_demo = torch.zeros(n, dtype=torch.bool)
+        is_demo[n // 2 - 8 : n // 2] = is_demo[n - 8 :] = True
     return TensorBatch(
         torch.randn(n, 8, generator=g),
         torch.randn(n, 8, generator=g),
         torch.rand(n, 2, generator=g) * 2 - 1,
         -torch.randint(0, 2, (n,), generator=g).float(),
+        is_demo,
     )
 
 
 def halves(batch, rank):
     n = batch.inputs.shape[0] // 2
     rows_ = slice(rank * n, (rank + 1) * n)
-    return TensorBatch(batch.inputs[rows_], batch.next_inputs[rows_], batch.action[rows_], batch.reward[rows_])
+    is_demo = batch.is_demo[rows_] if batch.is_demo is not None else None
+    return TensorBatch(batch.inputs[rows_], batch.next_inputs[rows_], batch.action[rows_], batch.reward[rows_], is_demo)
 
 
-def learner(grad_hook=None):
-    cfg = resolve(make_config({"algo": "ddpg", "hidden_size": 16}), SPEC.horizon)
-    return Learner(SPEC, cfg.agent, torch.device("cpu"), seed=0, grad_hook=grad_hook)
+def learner(grad_hook=None, demo=False, workers=1):
+    """DDPG; with ``demo``, BC with the Q-filter at the paper's weights, 8 demo rows per worker."""
+    settings = {"algo": "ddpg", "hidden_size": 16, **({"demos": "x", "demo_batch": 8} if demo else {})}
+    cfg = resolve(make_config(settings), SPEC.horizon)
+    demos = cfg.demos if demo else None
+    return Learner(SPEC, cfg.agent, torch.device("cpu"), seed=0, grad_hook=grad_hook, demos=demos, workers=workers)
 
 
 def _rank_main(rank, init_file, out_dir):
@@ -76,6 +86,10 @@ def _rank_main(rank, init_file, out_dir):
         ln = learner(distributed.average_gradients)
         for _ in range(3):
             ln.update(halves(full_batch(), rank))
+        # the same with demo rows: --workers 2 --processes 2, one worker per rank
+        demo_ln = learner(distributed.average_gradients, demo=True, workers=1)
+        for _ in range(3):
+            demo_ln.update(halves(full_batch(demo=True), rank))
         torch.save(
             {
                 "sums": sums,
@@ -85,6 +99,7 @@ def _rank_main(rank, init_file, out_dir):
                 "norm": norm.state_dict(),
                 "actor": ln.actor.state_dict(),
                 "critic": ln.critic.state_dict(),
+                "demo_actor": demo_ln.actor.state_dict(),
             },
             os.path.join(out_dir, f"rank{rank}.pt"),
         )
@@ -117,6 +132,14 @@ def test_two_ranks_sum_stats_and_take_the_full_batch_step(tmp_path):
         assert torch.equal(r0["actor"][key], r1["actor"][key])
         torch.testing.assert_close(r0["actor"][key], value, rtol=1e-4, atol=1e-5)
     assert not torch.equal(learner().actor.net[0].weight, single.actor.net[0].weight)  # it did move
+    # with demos: the step of one learner for both workers on the whole batch (BC summed per worker)
+    single_demo = learner(demo=True, workers=2)
+    for _ in range(3):
+        single_demo.update(full_batch(demo=True))
+    for key, value in single_demo.actor.state_dict().items():
+        assert torch.equal(r0["demo_actor"][key], r1["demo_actor"][key])
+        torch.testing.assert_close(r0["demo_actor"][key], value, rtol=1e-4, atol=1e-5)
+    assert not torch.equal(single_demo.actor.net[0].weight, single.actor.net[0].weight)  # BC changed the step
 
 
 def ckpt(run, rank):

@@ -111,6 +111,26 @@ def test_sampler_properties(n, horizon, batch, prob, strategy, seed):
     assert np.array_equal(tr.reward, toy_reward(tr.achieved_goal_next, tr.goal))
 
 
+@pytest.mark.parametrize("t0", [0, 3, 7, 9])
+def test_future_index_is_uniform_over_the_remaining_steps(t0):
+    """Each of t+1..T equally often (a chi-square-style bound on every count), not only within range."""
+    horizon, n = 10, 40_000
+    idx = relabel_indices(np.full(n, t0), horizon, "future", np.random.default_rng(t0))
+    counts = np.bincount(idx, minlength=horizon + 1)
+    assert counts[: t0 + 1].sum() == 0  # never the current step or before
+    k = horizon - t0
+    expected = n / k
+    assert np.all(np.abs(counts[t0 + 1 :] - expected) < 5 * np.sqrt(expected * (1 - 1 / k)) + 1e-9)
+
+
+def test_future_goals_through_the_sampler_are_uniform_per_t():
+    tr = sample(tagged_episodes(4, 10), prob=1.0, batch=60_000, seed=11)
+    offset = tr.goal[:, 1].astype(int) - tr.t  # 1..T-t
+    for t0 in (0, 5):
+        counts = np.bincount(offset[tr.t == t0], minlength=11)[1 : 11 - t0]
+        assert counts.min() > 0.8 * counts.mean() and counts.max() < 1.2 * counts.mean()
+
+
 @given(t=st.lists(st.integers(0, 49), min_size=1, max_size=50), seed=st.integers(0, 1000))
 def test_future_indices_in_range(t, seed):
     t = np.asarray(t)

@@ -33,6 +33,14 @@ def test_input_normalizer_clips_raw_values_first():
     assert out.shape == (1, 2) and out[0, 0] == pytest.approx(1.0)
 
 
+def test_input_normalizer_clips_raw_goals_too():
+    n = InputNormalizer(1, 1, clip_obs=200.0, eps=0.01, clip_norm=1e9)
+    n.update(np.array([[0.0], [0.0]]), np.array([[-1e6], [0.0]]))
+    assert n.goal.mean[0] == pytest.approx(-100.0)  # -1e6 clipped to -200
+    out = n(np.array([[0.0]]), np.array([[-1e6]]))
+    assert out[0, 1] == pytest.approx((-200.0 + 100.0) / 100.0)  # clipped before normalising: -1
+
+
 def test_state_round_trip_is_tensors():
     n = InputNormalizer(3, 2, 200.0, 0.01, 5.0)
     n.update(np.random.default_rng(1).normal(size=(50, 3)), np.random.default_rng(2).normal(size=(50, 2)))

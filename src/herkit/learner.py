@@ -1,9 +1,13 @@
 """The DDPG / TD3 learner: networks, targets, optimisers and one update step.
 
 DDPG is this learner with one critic, no target smoothing and no policy delay.
-One learner with batch ``workers x batch_size`` takes the same step as that many
-Baselines MPI workers averaging their gradients. A multi-process setup can wrap
-it by all-reducing gradients in ``grad_hook`` before each optimiser step.
+One learner with batch ``workers x batch_size`` takes the step of that many
+Baselines MPI workers, each with its own loss on its own rows, whose gradients are
+added up; the loss here is the mean of the per-worker losses (Adam is invariant to
+the scale). Means over rows (critic, RL actor loss) are the same either way; the BC
+loss, a SUM over a worker's own demo rows, is divided by the number of workers. A
+multi-process setup wraps it by averaging gradients in ``grad_hook`` before each
+optimiser step, which gives the same step for any split of the workers.
 """
 
 from __future__ import annotations
@@ -56,11 +60,15 @@ class Learner:
         seed: int,
         grad_hook: Callable[[list[nn.Parameter]], None] | None = None,
         demos: DemoConfig | None = None,
+        workers: int = 1,
     ) -> None:
+        """``workers``: how many of the paper's workers each batch holds the rows of (its per-worker
+        sums, the BC loss, are averaged over them)."""
         assert config.gamma is not None and config.n_critics is not None, "resolve the config first"
         assert config.target_noise is not None and config.policy_delay is not None
         self.config, self.spec, self.device = config, spec, device
         self.demos = demos
+        self.workers = workers
         self.grad_hook = grad_hook
         torch.manual_seed(seed)
         in_dim = spec.obs_dim + spec.goal_dim
@@ -131,6 +139,9 @@ class Learner:
     ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """rl_weight x RL loss + bc_weight x BC loss on the demo rows (Q-filtered if enabled).
 
+        BC is the paper's sum of squared errors over a worker's own demo rows: here, over all
+        demo rows divided by ``workers``, so the BC : RL ratio does not change with the number of
+        workers or processes (as in Baselines, whose workers summed their gradients).
         The filter compares the (first) critic at the demo action with the same critic at
         the policy's action; it is a mask, so no gradient flows through it.
         """
@@ -141,7 +152,7 @@ class Learner:
             with torch.no_grad(), self._autocast():
                 q_demo = self.critic.q1(batch.inputs[demo], batch.action[demo], self._fused).float()
             mask = losses.q_filter_mask(q_demo, q_pi.detach()[demo])
-        bc = losses.bc_loss(action[demo], batch.action[demo], mask)
+        bc = losses.bc_loss(action[demo], batch.action[demo], mask) / self.workers
         total = (self.demos.rl_weight or 0.0) * rl_loss + (self.demos.bc_weight or 0.0) * bc
         passed = mask.float().mean() if mask is not None else torch.ones((), device=bc.device)
         return total, {"demo/bc_loss": bc.detach(), "demo/q_filter_pass": passed}

@@ -198,6 +198,7 @@ class Trainer:
             self.device,
             seed=t.seed,
             demos=demo_cfg,
+            workers=self.local_workers,
             grad_hook=distributed.average_gradients if world.size > 1 else None,
         )
         if world.size > 1:  # the same networks everywhere; each rank its own target-smoothing noise

@@ -1,0 +1,207 @@
+"""The learner's wiring, through its public step: known weights, a known batch, numbers computed by hand.
+
+Each test spells out what one update must compute from the networks it is given, and checks
+first that the plausible wrong wirings (online nets in the target, Q1 alone, no smoothing noise,
+no clipping, the actor through min(Q1, Q2), an unfiltered or averaged BC loss) would give other
+numbers, so that the comparison can tell them apart.
+"""
+
+import copy
+
+import pytest
+import torch
+
+from herkit.config import make_config, resolve
+from herkit.envs import EnvSpec
+from herkit.learner import Learner, TensorBatch
+
+SPEC = EnvSpec("Toy-v0", obs_dim=3, goal_dim=2, action_dim=2, max_action=1.0, horizon=10)  # gamma 0.9
+CLIP = (-10.0, 0.0)  # [-1 / (1 - gamma), 0]
+
+
+def make(algo="td3", workers=1, **kw):
+    cfg = resolve(make_config({"algo": algo, "hidden_size": 16, **kw}), SPEC.horizon)
+    demos = cfg.demos if cfg.demos.demos else None
+    return Learner(SPEC, cfg.agent, torch.device("cpu"), seed=0, demos=demos, workers=workers)
+
+
+def batch(n=64, seed=0, n_demo=0):
+    g = torch.Generator().manual_seed(seed)
+    is_demo = None
+    if n_demo:
+        is_demo = torch.zeros(n, dtype=torch.bool)
+        is_demo[n - n_demo :] = True
+    return TensorBatch(
+        inputs=torch.randn(n, 5, generator=g),
+        next_inputs=torch.randn(n, 5, generator=g),
+        action=torch.rand(n, 2, generator=g) * 2 - 1,
+        reward=-torch.randint(0, 2, (n,), generator=g).float(),
+        is_demo=is_demo,
+    )
+
+
+def move_targets(ln, b, seed=1, head_scale=5.0, center=-4.0):
+    """Give the target nets weights of their own (at the start they are copies of the online nets),
+    and critic heads scaled and centred on ``b`` so that the twins' order varies from row to row
+    and the targets fall outside [-10, 0] on both sides."""
+    g = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for p in [*ln.actor_target.parameters(), *ln.critic_target.parameters()]:
+            p.add_(0.3 * torch.randn(p.shape, generator=g))
+        head = ln.critic_target.head
+        head.weight.mul_(head_scale)
+        q = ln.critic_target(b.next_inputs, ln.actor_target(b.next_inputs))
+        head.bias.add_(center - q.mean(dim=1).view(-1, 1, 1))
+
+
+def smoothing_noise(ln, shape):
+    """The noise the learner's generator will draw next (same generator state, same call)."""
+    g = torch.Generator().set_state(ln.generator.get_state())
+    return torch.randn(shape, generator=g)
+
+
+def critic_targets(ln, b, noise, *, online=False, q1_only=False, clip=True):
+    """y = clip(r + gamma * min_i Q'_i(s', clip(pi'(s') + clip(0.2 noise, -0.5, 0.5), -1, 1)))."""
+    actor = ln.actor if online else ln.actor_target
+    critic = ln.critic if online else ln.critic_target
+    with torch.no_grad():
+        a_next = (actor(b.next_inputs) + (0.2 * noise).clamp(-0.5, 0.5)).clamp(-1.0, 1.0)
+        q_next = critic(b.next_inputs, a_next)
+        q_next = q_next[0] if q1_only else q_next.min(dim=0).values
+        y = b.reward + 0.9 * q_next
+        return y.clamp(*CLIP) if clip else y
+
+
+def critic_loss(ln, b, y):
+    with torch.no_grad():
+        return (ln.critic(b.inputs, b.action) - y).square().mean().item()
+
+
+def test_td3_critic_step_uses_target_nets_twin_min_smoothing_and_clip():
+    ln = make("td3")
+    b = batch()
+    move_targets(ln, b)
+    noise = smoothing_noise(ln, (64, 2))
+    y = critic_targets(ln, b, noise)
+    expected = critic_loss(ln, b, y)
+    wrong = {
+        "online nets in the target": critic_targets(ln, b, noise, online=True),
+        "Q1 alone in the target": critic_targets(ln, b, noise, q1_only=True),
+        "no smoothing noise": critic_targets(ln, b, torch.zeros(64, 2)),
+        "no clipping": critic_targets(ln, b, noise, clip=False),
+    }
+    assert (y == 0.0).any() and (y == -10.0).any()  # both ends of the clip are in play
+    for what, y_wrong in wrong.items():  # the test can tell each of these apart
+        assert abs(critic_loss(ln, b, y_wrong) - expected) > 1e-3 * max(1.0, expected), what
+    metrics = ln.update(b)
+    assert metrics["loss/critic"].item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_ddpg_critic_step_uses_the_target_actor_and_critic():
+    ln = make("ddpg")
+    b = batch(seed=2)
+    move_targets(ln, b, head_scale=1.0)
+    zero = torch.zeros(64, 2)  # DDPG: no smoothing noise
+    expected = critic_loss(ln, b, critic_targets(ln, b, zero))
+    assert abs(critic_loss(ln, b, critic_targets(ln, b, zero, online=True)) - expected) > 1e-4
+    assert ln.update(b)["loss/critic"].item() == pytest.approx(expected, rel=1e-5)
+
+
+def actor_loss(critic, actor, b, which="q1", action_l2=1.0):
+    with torch.no_grad():
+        pi = actor(b.inputs)
+        q = critic(b.inputs, pi)
+        q_pi = {"q1": q[0], "q2": q[1], "min": q.min(dim=0).values}[which]
+        return (-q_pi.mean() + action_l2 * pi.square().mean()).item()
+
+
+def test_td3_actor_step_maximises_q1_of_the_updated_critic_with_the_action_penalty():
+    ln = make("td3", policy_delay=1)
+    actor_before = copy.deepcopy(ln.actor)
+    b = batch(seed=3)
+    metrics = ln.update(b)  # critic step, then the actor step against the updated critic
+    expected = actor_loss(ln.critic, actor_before, b)
+    for which in ("q2", "min"):
+        assert abs(actor_loss(ln.critic, actor_before, b, which) - expected) > 1e-4, which
+    assert metrics["loss/actor"].item() == pytest.approx(expected, rel=1e-5)
+    # the actor took Adam's first step on that loss's gradient: lr * g / (|g| + eps)
+    for after, before in zip(ln.actor.parameters(), actor_before.parameters()):
+        g = after.grad
+        torch.testing.assert_close(after - before, -1e-3 * g / (g.abs() + 1e-8), rtol=0, atol=1e-6)
+
+
+def test_policy_delay_skips_the_actor_and_the_target_critic_moves_only_on_update_targets():
+    ln = make("td3", polyak=0.75)
+    actor0 = copy.deepcopy(ln.actor)
+    target0 = copy.deepcopy(ln.critic_target)
+    ln.update(batch(seed=4))
+    assert all(torch.equal(a, b) for a, b in zip(ln.actor.parameters(), actor0.parameters()))  # delay 2
+    ln.update(batch(seed=5))
+    assert not all(torch.equal(a, b) for a, b in zip(ln.actor.parameters(), actor0.parameters()))
+    assert all(torch.equal(a, b) for a, b in zip(ln.critic_target.parameters(), target0.parameters()))
+    online = copy.deepcopy(ln.critic)
+    ln.update_targets()
+    for new, old, on in zip(ln.critic_target.parameters(), target0.parameters(), online.parameters()):
+        torch.testing.assert_close(new, 0.75 * old + 0.25 * on)
+
+
+def per_worker_actor_loss(ln, b, rows, demo_rows):
+    """One Baselines worker's actor loss: mean over its rows of (-Q1 + action L2), plus the SUM over its
+    demo rows that pass the Q-filter of ||pi(s) - a_demo||^2 (paper weights 1, 1)."""
+    pi = ln.actor(b.inputs[rows])
+    q_pi = ln.critic.q1(b.inputs[rows], pi)
+    rl = -q_pi.mean() + pi.square().mean()
+    pi_demo = ln.actor(b.inputs[demo_rows])
+    with torch.no_grad():
+        passes = ln.critic.q1(b.inputs[demo_rows], b.action[demo_rows]) > ln.critic.q1(b.inputs[demo_rows], pi_demo)
+    bc = ((pi_demo - b.action[demo_rows]).square().sum(-1) * passes).sum()
+    return rl + bc, passes
+
+
+def test_bc_step_with_four_workers_is_the_sum_of_four_per_worker_losses():
+    workers, per_worker, per_worker_demo = 4, 8, 4
+    n, n_demo = workers * per_worker, workers * per_worker_demo
+    settings = {"demos": "x", "demo_batch": per_worker_demo, "batch_size": per_worker, "policy_delay": 1}
+    ln = make("td3", workers=workers, **settings)
+    twin = make("td3", workers=workers, **settings)  # same seed: the same networks
+    b = batch(n=n, seed=6, n_demo=n_demo)
+    ln.update(b)  # critic step, then the actor step with BC
+    twin.critic.load_state_dict(ln.critic.state_dict())  # the critic that actor step saw
+    # Worker w: replay rows w*4.. and demo rows 16 + w*4.. (each worker 8 rows, 4 of them demos).
+    replay_rows = torch.arange(n - n_demo).view(workers, -1)
+    demo_rows = (n - n_demo + torch.arange(n_demo)).view(workers, -1)
+    total, passed = torch.zeros(()), []
+    for w in range(workers):
+        loss, passes = per_worker_actor_loss(twin, b, torch.cat([replay_rows[w], demo_rows[w]]), demo_rows[w])
+        total, passed = total + loss, [*passed, passes]
+    passes = torch.cat(passed)
+    assert 0 < passes.sum() < n_demo  # the filter keeps some demo rows and drops others
+    twin.actor_opt.zero_grad()
+    total.backward()
+    # Baselines adds the workers' gradients; herkit's loss is their mean: the same direction, 1/4 the size.
+    for mine, theirs in zip(ln.actor.parameters(), twin.actor.parameters()):
+        torch.testing.assert_close(mine.grad * workers, theirs.grad, rtol=1e-5, atol=1e-6)
+    twin.actor_opt.step()  # Adam on the summed gradients: the same step, to Adam's eps
+    for mine, theirs in zip(ln.actor.parameters(), twin.actor.parameters()):
+        torch.testing.assert_close(mine, theirs, rtol=0, atol=1e-5)
+
+
+def test_bc_loss_is_the_per_worker_sum_of_passing_rows():
+    """The logged BC loss: the sum over passing demo rows / workers, not a mean over passing rows."""
+    settings = {"demos": "x", "demo_batch": 4, "batch_size": 8, "policy_delay": 1, "q_filter": True}
+    ln = make("td3", workers=2, **settings)
+    twin = make("td3", workers=2, **settings)
+    b = batch(n=16, seed=7, n_demo=8)
+    metrics = ln.update(b)
+    twin.critic.load_state_dict(ln.critic.state_dict())
+    demo = b.is_demo
+    with torch.no_grad():
+        pi = twin.actor(b.inputs[demo])
+        passes = twin.critic.q1(b.inputs[demo], b.action[demo]) > twin.critic.q1(b.inputs[demo], pi)
+        per_row = (pi - b.action[demo]).square().sum(-1)
+    assert 1 < passes.sum() < 8
+    expected = (per_row * passes).sum().item() / 2
+    assert metrics["demo/bc_loss"].item() == pytest.approx(expected, rel=1e-5)
+    assert metrics["demo/q_filter_pass"].item() == pytest.approx(passes.float().mean().item())
+    assert abs(per_row.sum().item() / 2 - expected) > 1e-3  # unfiltered would differ
+    assert abs(per_row[passes].mean().item() - expected) > 1e-3  # so would a mean over passing rows
