@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from herkit.train import available_cores
+from herkit.machine import available_cores
 
 
 def time_herkit(env_id: str, workers: int, cycles: int, seed: int, extra: dict[str, Any]) -> dict[str, Any]:

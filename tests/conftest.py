@@ -44,6 +44,14 @@ QUICK = (
 )
 
 
+@pytest.hookimpl(tryfirst=True)
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Every test not marked integration or learning is in the fast unit tier (``-m unit``)."""
+    for item in items:
+        if not any(item.get_closest_marker(name) for name in ("integration", "learning")):
+            item.add_marker(pytest.mark.unit)
+
+
 @pytest.fixture
 def spec() -> EnvSpec:
     return EnvSpec(env_id="Toy-v0", obs_dim=2, goal_dim=3, action_dim=2, max_action=1.0, horizon=5)

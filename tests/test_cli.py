@@ -35,7 +35,7 @@ def error_of(capsys, *argv):
         (["--env", "Pendulum-v1"], "Pendulum-v1 is not a goal env"),
         (["--batch-size", "0"], "batch_size must be > 0"),
         (["--epochs", "-3"], "epochs must be >= 0"),
-        (["--replay-prob", "1.5"], r"replay_prob must be in [0, 1]"),
+        (["--replay-k", "-1"], "replay_k must be > 0"),
         (["--algo", "sac"], "algo must be one of ddpg, td3"),
         (["--config", "missing.toml"], "config file not found"),
         (["--device", "cuda"], "no CUDA device"),
@@ -69,6 +69,7 @@ def test_print_config_explains_every_field(capsys):
     assert all("#" in line for line in out.splitlines() if " = " in line)
 
 
+@pytest.mark.integration
 def test_same_seed_same_progress(tmp_path):
     for name in ("a", "b"):
         r = run_herkit("train", *QUICK, "--epochs", "2", "--seed", "4", "--out", str(tmp_path / name))
@@ -77,6 +78,7 @@ def test_same_seed_same_progress(tmp_path):
     assert len(rows(tmp_path / "a")) == 2
 
 
+@pytest.mark.integration
 def test_run_directory_contents(tmp_path):
     run = tmp_path / "run"
     r = run_herkit("train", *QUICK, "--epochs", "1", "--out", str(run))
@@ -130,6 +132,7 @@ def wait_for_line(proc, text, timeout=120):
     raise AssertionError(f"no {text!r} within {timeout} s")
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_writes_checkpoint_and_resumes_exactly(tmp_path, sig, code):
     reference = tmp_path / "ref"
@@ -147,6 +150,7 @@ def test_signal_writes_checkpoint_and_resumes_exactly(tmp_path, sig, code):
     assert rows(run) == rows(reference)
 
 
+@pytest.mark.integration
 def test_sigkill_mid_epoch_then_resume_matches_uninterrupted(tmp_path):
     reference = tmp_path / "ref"
     assert run_herkit("train", *QUICK, "--epochs", "4", "--out", str(reference)).returncode == 0
@@ -164,6 +168,7 @@ def test_sigkill_mid_epoch_then_resume_matches_uninterrupted(tmp_path):
     assert len(events) >= 2  # a second writer after resume, which purges the replayed epochs
 
 
+@pytest.mark.integration
 def test_resume_refuses_changes_to_the_recipe(tmp_path, capsys):
     run = tmp_path / "run"
     assert run_herkit("train", *QUICK, "--epochs", "1", "--out", str(run)).returncode == 0
@@ -173,6 +178,7 @@ def test_resume_refuses_changes_to_the_recipe(tmp_path, capsys):
     assert code == 2 and "already holds a run" in err
 
 
+@pytest.mark.integration
 def test_nan_loss_stops_with_message_and_keeps_checkpoint(tmp_path):
     run = tmp_path / "run"
     r = run_herkit("train", *QUICK, "--epochs", "30", "--critic-lr", "1e30", "--actor-lr", "1e30", "--out", str(run))
@@ -194,6 +200,7 @@ def worker_pids(pid):
     return pids
 
 
+@pytest.mark.integration
 def test_killed_rollout_worker_ends_run_with_checkpoint_and_resumes_exactly(tmp_path):
     args = (*QUICK, "--workers", "2", "--env-processes", "2")
     reference = tmp_path / "ref"
@@ -217,9 +224,10 @@ def test_killed_rollout_worker_ends_run_with_checkpoint_and_resumes_exactly(tmp_
     assert rows(run) == rows(reference)
 
 
+@pytest.mark.integration
 def test_overlap_is_deterministic_and_resumes_exactly_from_epoch_ends(tmp_path):
-    """--overlap: workers step the next cycle while the learner trains; nothing is in flight at epoch ends."""
-    args = (*QUICK, "--overlap", "--seed", "3")
+    """--overlap-rollouts: workers step the next cycle while the learner trains; nothing is in flight at epoch ends."""
+    args = (*QUICK, "--overlap-rollouts", "--seed", "3")
     for name, epochs in (("a", "3"), ("b", "2")):
         r = run_herkit("train", *args, "--epochs", epochs, "--out", str(tmp_path / name))
         assert r.returncode == 0, r.stderr
@@ -231,6 +239,7 @@ def test_overlap_is_deterministic_and_resumes_exactly_from_epoch_ends(tmp_path):
     assert rows(plain)[0] != rows(tmp_path / "a")[0]  # the data flow differs from the default
 
 
+@pytest.mark.integration
 def test_stop_at_success_ends_the_run_and_resume_keeps_it_finished(tmp_path):
     out = tmp_path / "run"
     # Any test success rate is >= 0: the run stops after its first epoch, successfully.

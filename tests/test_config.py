@@ -1,8 +1,8 @@
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
-from herkit.config import ConfigError, coerce, describe, load_file, make_config, resolve
+from herkit.config import AUTO, ConfigError, coerce, describe, from_dict, load_file, make_config, resolve
 
 
 def test_defaults_are_the_paper_recipe():
@@ -31,11 +31,49 @@ def test_algo_switches():
     assert mixed.n_critics == 2 and mixed.policy_delay == 1  # explicit settings win
 
 
-def test_replay_k_and_prob():
-    assert resolve(make_config({"replay_k": 0}), 50).her.replay_prob == 0.0
+def test_replay_k_is_the_one_knob_and_strategy_none_the_one_switch():
     assert resolve(make_config({"replay_k": 1}), 50).her.replay_prob == 0.5
-    assert resolve(make_config({"replay_prob": 0.3}), 50).her.replay_prob == 0.3
+    assert resolve(make_config({"replay_k": "inf"}), 50).her.replay_prob == 1.0
     assert resolve(make_config({"replay_strategy": "none"}), 50).her.replay_prob == 0.0
+    with pytest.raises(ConfigError, match="replay_k must be > 0"):
+        resolve(make_config({"replay_k": 0}), 50)
+    with pytest.warns(FutureWarning, match="replay_prob is replaced by replay_k"):
+        old = resolve(make_config({"replay_prob": 0.75}), 50).her
+    assert old.replay_k == pytest.approx(3.0) and old.replay_prob == pytest.approx(0.75)
+    with pytest.raises(ConfigError, match="replay-strategy none"):
+        make_config({"replay_prob": 0.0})
+
+
+def test_old_names_still_work_with_a_warning():
+    with pytest.warns(FutureWarning, match="env_processes is now called rollout_processes"):
+        c = make_config({"env_processes": 3, "overlap": True, "fast_obs": False})
+    assert (c.train.rollout_processes, c.train.overlap_rollouts, c.env.fetch_fast_obs) == (3, True, False)
+    with pytest.warns(FutureWarning, match="loss_weights is replaced"):
+        d = make_config({"loss_weights": "baselines"}).demos
+    assert (d.rl_weight, d.bc_weight) == (0.001, 0.0078)
+    with pytest.warns(FutureWarning, match="fused_mlp has no effect"):
+        make_config({"fused_mlp": True})
+    # a saved config of an older run (both replay_k and replay_prob, old key names) loads quietly
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        old = from_dict(
+            {"her": {"replay_k": 4.0, "replay_prob": 0.8}, "train": {"env_processes": None, "overlap": False},
+             "demos": {"demos": "teacher/demos", "loss_weights": "paper", "rl_weight": 1.0, "bc_weight": 1.0}}
+        )  # fmt: skip
+    assert old.her.replay_k == 4.0 and old.demos.dataset == "teacher/demos"
+
+
+def test_auto_fields_follow_env_and_settings_and_explicit_values_win():
+    push, reach = (resolve(make_config({"env_id": e}), 50) for e in ("FetchPush-v4", "FetchReach-v4"))
+    assert (push.train.workers, push.train.cycles) == (4, 50) and (reach.train.workers, reach.train.cycles) == (1, 10)
+    assert resolve(make_config({"env_id": "FetchPush-v4", "workers": 2}), 50).train.workers == 2
+    assert resolve(make_config({"target_update": "actor_step"}), 50).agent.polyak == 0.995
+    assert resolve(make_config({"target_update": "actor_step", "polyak": 0.9}), 50).agent.polyak == 0.9
+    assert resolve(make_config(), 50).agent.polyak == 0.95
+    assert resolve(make_config(), 100).agent.gamma == pytest.approx(0.99)
+    assert make_config().agent.gamma is AUTO and resolve(make_config(), 50).resolved
 
 
 @pytest.mark.parametrize(
@@ -43,13 +81,13 @@ def test_replay_k_and_prob():
     [
         ({"batch_size": 0}, "batch_size must be > 0"),
         ({"epochs": -1}, "epochs must be >= 0"),
-        ({"replay_prob": 1.5}, r"replay_prob must be in \[0, 1\]"),
-        ({"replay_prob": -0.1}, r"replay_prob must be in \[0, 1\]"),
+        ({"replay_k": -1}, r"replay_k must be > 0"),
         ({"algo": "sac"}, "algo must be one of ddpg, td3"),
         ({"gamma": 1.0}, r"gamma must be in \[0, 1\)"),
         ({"workers": 0}, "workers must be > 0"),
-        ({"overlap": True, "env_processes": 0}, "env_processes must be > 0"),
-        ({"env_processes": -1}, "env_processes must be >= 0"),
+        ({"overlap_rollouts": True, "rollout_processes": 0}, "rollout_processes must be > 0"),
+        ({"rollout_processes": -1}, "rollout_processes must be >= 0"),
+        ({"stop_at_success": 1.5}, r"stop_at_success must be in \[0, 1\]"),
         ({"actor_lr": "nan"}, "actor_lr must be finite"),
         ({"n_critics": 3}, "n_critics must be 1 or 2"),
         ({"replay_strategy": "past"}, "replay_strategy must be one of"),
@@ -101,19 +139,46 @@ def test_coerce_int_from_any_spelling(n):
     assert coerce("seed", str(n)) == n and coerce("seed", n) == n
 
 
+@example("1.5e0")
+@example("1e999")
+@example("none")
+@example("2E3")
 @given(st.text(max_size=8))
-def test_coerce_never_crashes_on_text(s):
+def test_coerce_accepts_exactly_the_texts_that_spell_an_int(s):
+    expected = None
+    try:
+        if "e" in s.lower():  # 1e6 spells an int, 1.5e0 and 1e999 do not
+            f = float(s)
+            expected = int(f) if f.is_integer() else None
+        else:
+            expected = int(s)
+    except ValueError:
+        pass
     try:
         value = coerce("batch_size", s)
-    except ConfigError:
+    except ConfigError as exc:
+        assert expected is None, f"{s!r} spells {expected} but was refused"
+        assert "batch_size" in str(exc)
         return
-    assert isinstance(value, int)
+    assert value == expected and type(value) is int
 
 
+@example("none")
+@example(float("nan"))
+@example(True)
+@example("0.5")
+@example("inf")
 @given(st.one_of(st.floats(allow_nan=True), st.integers(), st.booleans(), st.text(max_size=6)))
-def test_validate_either_accepts_or_raises_config_error(value):
+def test_replay_k_is_accepted_exactly_when_positive(value):
     try:
-        c = resolve(make_config({"replay_prob": value}), 50)
+        number = float(value) if not isinstance(value, bool) else None
+    except ValueError:
+        number = None
+    valid = number is not None and number > 0  # NaN fails the comparison; inf means always relabel
+    try:
+        c = resolve(make_config({"replay_k": value}), 50)
     except ConfigError:
+        assert not valid, f"{value!r} was refused"
         return
-    assert 0.0 <= c.her.replay_prob <= 1.0
+    assert valid, f"{value!r} was accepted"
+    assert c.her.replay_k == number and c.her.replay_prob == 1.0 - 1.0 / (1.0 + number)

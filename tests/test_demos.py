@@ -33,7 +33,7 @@ def test_q_filter_mask_and_bc_loss_by_hand():
 
 
 def demo_learner(q_filter=True, **kw):
-    cfg = resolve(make_config({"hidden_size": 16, "demos": "x", "q_filter": q_filter, **kw}), 50)
+    cfg = resolve(make_config({"hidden_size": 16, "dataset": "x", "q_filter": q_filter, **kw}), 50)
     return Learner(REACH, cfg.agent, torch.device("cpu"), seed=0, demos=cfg.demos), cfg
 
 
@@ -76,13 +76,13 @@ def test_learner_bc_loss_matches_pure_formula(q_filter):
 
 
 def test_loss_weight_presets_and_errors():
-    paper = resolve(make_config({"demos": "x"}), 50).demos
-    base = resolve(make_config({"demos": "x", "loss_weights": "baselines"}), 50).demos
+    paper = resolve(make_config({"dataset": "x"}), 50).demos
+    base = resolve(make_config({"dataset": "x", "loss_weights": "baselines"}), 50).demos
     assert (paper.rl_weight, paper.bc_weight) == (1.0, 1.0)
     assert (base.rl_weight, base.bc_weight) == (0.001, 0.0078)
-    assert resolve(make_config({"demos": "x", "bc_weight": 0.5}), 50).demos.bc_weight == 0.5
+    assert resolve(make_config({"dataset": "x", "bc_weight": 0.5}), 50).demos.bc_weight == 0.5
     with pytest.raises(ConfigError, match=r"demo_batch \(256\) must be smaller than batch_size \(256\)"):
-        resolve(make_config({"demos": "x", "demo_batch": 256}), 50)
+        resolve(make_config({"dataset": "x", "demo_batch": 256}), 50)
 
 
 def reach_batch(n=6, seed=0, env_id="FetchReach-v4"):
@@ -176,7 +176,7 @@ def test_batch_has_exactly_demo_batch_demo_rows_tagged_by_origin(tmp_path):
     trainer = Trainer(cfg, tmp_path / "run", echo=lambda s: None)
     trainer.buffer.store(batch.episodes, np.random.default_rng(0))
     for _ in range(5):
-        tr, is_demo = trainer._sample()
+        tr, is_demo = trainer.batches.sample()
         assert tr.obs.shape[0] == 128 and is_demo.sum() == 48  # per worker 24 of 64
         assert np.array_equal(tr.obs[:, 0] == 777.0, is_demo)  # the mask marks exactly the demo rows
 
@@ -247,7 +247,8 @@ def test_demo_batch_larger_than_batch(tmp_path, capsys):
 
 
 def baselines_npz(path, n=2, horizon=50):
-    """A file in the layout of Baselines' fetch_data_generation.py (object arrays: needs pickle)."""
+    """A file in the layout of Baselines' fetch_data_generation.py (object arrays: needs pickle);
+    the last episode ends unsuccessful, the others successful."""
     rng = np.random.default_rng(0)
     obs = [
         [
@@ -257,7 +258,7 @@ def baselines_npz(path, n=2, horizon=50):
         for _ in range(n)
     ]
     acs = [[rng.uniform(-1, 1, 4) for _ in range(horizon)] for _ in range(n)]
-    info = [[{"is_success": float(t == horizon - 1)} for t in range(horizon)] for _ in range(n)]
+    info = [[{"is_success": float(t == horizon - 1 and i < n - 1)} for t in range(horizon)] for i in range(n)]
     np.savez_compressed(
         path, obs=np.array(obs, dtype=object), acs=np.array(acs, dtype=object), info=np.array(info, dtype=object)
     )
@@ -273,7 +274,7 @@ def test_baselines_import_needs_allow_pickle(tmp_path, capsys):
     capsys.readouterr()
     assert main(["demos", "info", str(tmp_path / "m"), "--json"]) == 0
     info = json.loads(capsys.readouterr().out)
-    assert info["episodes"] == 2 and info["transitions"] == 100 and info["success_share"] == 1.0
+    assert info["episodes"] == 2 and info["transitions"] == 100 and info["success_share"] == 0.5  # read, not assumed
 
 
 @pytest.mark.learning
@@ -308,6 +309,7 @@ def test_training_with_demos_logs_falling_bc_loss_and_filter_share(tmp_path):
     assert max(float(row["test/success_rate"]) for row in rows) >= 0.9
 
 
+@pytest.mark.integration
 def test_recorded_epochs_match_progress_csv(tmp_path):
     run = tmp_path / "run"
     r = run_herkit(

@@ -7,6 +7,7 @@ import sys
 import time
 
 import numpy as np
+import pytest
 import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
@@ -64,7 +65,7 @@ def halves(batch, rank):
 
 def learner(grad_hook=None, demo=False, workers=1):
     """DDPG; with ``demo``, BC with the Q-filter at the paper's weights, 8 demo rows per worker."""
-    settings = {"algo": "ddpg", "hidden_size": 16, **({"demos": "x", "demo_batch": 8} if demo else {})}
+    settings = {"algo": "ddpg", "hidden_size": 16, **({"dataset": "x", "demo_batch": 8} if demo else {})}
     cfg = resolve(make_config(settings), SPEC.horizon)
     demos = cfg.demos if demo else None
     return Learner(SPEC, cfg.agent, torch.device("cpu"), seed=0, grad_hook=grad_hook, demos=demos, workers=workers)
@@ -107,6 +108,7 @@ def _rank_main(rank, init_file, out_dir):
         dist.destroy_process_group()
 
 
+@pytest.mark.integration
 def test_two_ranks_sum_stats_and_take_the_full_batch_step(tmp_path):
     mp.spawn(_rank_main, args=(str(tmp_path / "init"), str(tmp_path)), nprocs=2, join=True)
     r0, r1 = (torch.load(tmp_path / f"rank{r}.pt", weights_only=False) for r in (0, 1))
@@ -150,6 +152,7 @@ def ckpt(run, rank):
 TWO = ("--workers", "2", "--processes", "2")
 
 
+@pytest.mark.integration
 def test_processes_run_keeps_ranks_identical_and_counts_everything(tmp_path):
     run = tmp_path / "run"
     r = run_herkit("train", *QUICK, *TWO, "--epochs", "2", "--out", str(run))
@@ -176,6 +179,7 @@ def test_processes_run_keeps_ranks_identical_and_counts_everything(tmp_path):
     assert rows(again) == progress  # deterministic
 
 
+@pytest.mark.integration
 def test_ctrl_c_stops_every_rank_at_one_boundary_and_resumes_exactly(tmp_path):
     reference = tmp_path / "ref"
     assert run_herkit("train", *QUICK, *TWO, "--epochs", "3", "--out", str(reference)).returncode == 0
@@ -193,6 +197,7 @@ def test_ctrl_c_stops_every_rank_at_one_boundary_and_resumes_exactly(tmp_path):
     assert rows(run) == rows(reference)
 
 
+@pytest.mark.integration
 def test_a_rank_one_checkpoint_behind_resumes_both_from_the_common_point(tmp_path):
     reference = tmp_path / "ref"
     assert run_herkit("train", *QUICK, *TWO, "--epochs", "3", "--out", str(reference)).returncode == 0
@@ -207,6 +212,7 @@ def test_a_rank_one_checkpoint_behind_resumes_both_from_the_common_point(tmp_pat
     assert rows(run) == rows(reference)
 
 
+@pytest.mark.integration
 def test_resume_with_another_process_count_says_how(tmp_path):
     run = tmp_path / "run"
     assert run_herkit("train", *QUICK, "--workers", "2", "--epochs", "1", "--out", str(run)).returncode == 0
@@ -225,6 +231,7 @@ def test_workers_must_split_over_processes(capsys):
     assert "workers (3) must split evenly over processes (2)" in capsys.readouterr().err
 
 
+@pytest.mark.integration
 def test_a_dead_rank_ends_the_run_and_the_last_checkpoint_resumes_exactly(tmp_path):
     reference = tmp_path / "ref"
     assert run_herkit("train", *QUICK, *TWO, "--epochs", "3", "--out", str(reference)).returncode == 0

@@ -99,6 +99,7 @@ def test_plot_errors(tmp_path, capsys):
     assert "no such run or sweep directory" in capsys.readouterr().err
 
 
+@pytest.mark.integration
 def test_render_frame_count_and_motion(tmp_path):
     run = tmp_path / "run"
     assert run_herkit("train", *QUICK, "--epochs", "1", "--out", str(run)).returncode == 0
@@ -152,6 +153,7 @@ def test_sweep_spec_errors(tmp_path):
         sweep.load(missing)
 
 
+@pytest.mark.integration
 def test_sweep_dependencies_jobs_failures_and_resume(tmp_path):
     body = (
         '[sweep]\nenvs = ["FetchReach-v4"]\nseeds = [1, 2]\n'
@@ -196,6 +198,7 @@ def test_sweep_dependencies_jobs_failures_and_resume(tmp_path):
     assert all(r.resumed and r.epochs_done() == 2 for r in longer.runs)
 
 
+@pytest.mark.integration
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_sweep_interrupt_checkpoints_its_runs_and_resumes(tmp_path, sig):
     body = (

@@ -72,6 +72,24 @@ def test_final_and_episode_strategies():
     assert np.array_equal(episode.goal[:, 0], episode.episode)
 
 
+def test_futureactual_takes_half_the_relabelled_goals_from_stored_desired_goals():
+    eps = tagged_episodes(8, 10)
+    eps["desired_goal"][:, :, 0] = np.arange(8)[:, None] + 100.0  # a distinct real goal per episode
+    tr = sample(eps, "futureactual", prob=1.0, batch=20_000, seed=5)
+    achieved = tr.goal[:, 2] == 1000.0
+    assert tr.is_relabelled.all() and achieved.mean() == pytest.approx(0.5, abs=0.02)
+    future = tr.goal[achieved, 1]
+    assert (future >= tr.t[achieved] + 1).all() and np.array_equal(tr.goal[achieved, 0], tr.episode[achieved])
+    desired = tr.goal[~achieved]
+    assert np.all(desired[:, 1:] == -7.0)  # real goals of the buffer ...
+    source = desired[:, 0] - 100.0
+    assert (
+        set(source.astype(int)) == set(range(8)) and (source != tr.episode[~achieved]).mean() > 0.8
+    )  # ... of any episode
+    assert np.array_equal(tr.reward, toy_reward(tr.achieved_goal_next, tr.goal))
+    assert sample(eps, "futureactual", prob=0.0).is_relabelled.sum() == 0
+
+
 def test_strategy_none_never_relabels():
     tr = sample(tagged_episodes(4, 9), "none", prob=1.0)
     assert not tr.is_relabelled.any() and np.all(tr.goal == -7.0)
@@ -94,7 +112,7 @@ def test_sampling_is_deterministic_given_rng():
     horizon=st.integers(1, 12),
     batch=st.integers(1, 300),
     prob=st.floats(0.0, 1.0),
-    strategy=st.sampled_from(["future", "final", "episode", "none"]),
+    strategy=st.sampled_from(["future", "futureactual", "final", "episode", "none"]),
     seed=st.integers(0, 2**32 - 1),
 )
 def test_sampler_properties(n, horizon, batch, prob, strategy, seed):
@@ -102,11 +120,16 @@ def test_sampler_properties(n, horizon, batch, prob, strategy, seed):
     tr = sample(eps, strategy, prob, batch, seed)
     assert tr.goal.shape == (batch, 3) and tr.reward.shape == (batch,)
     assert ((tr.t >= 0) & (tr.t < horizon)).all()
-    relabelled = tr.is_relabelled
+    assert np.all(tr.goal[~tr.is_relabelled] == -7.0)  # kept: the stored desired goal
+    # relabelled with an achieved goal (futureactual: the others get stored desired goals)
+    relabelled = tr.is_relabelled & (tr.goal[:, 2] == 1000.0)
+    if strategy != "futureactual":
+        assert np.array_equal(relabelled, tr.is_relabelled)
+    assert np.all(tr.goal[tr.is_relabelled & ~relabelled] == -7.0)
     assert np.array_equal(tr.goal[relabelled, 0], tr.episode[relabelled])
     idx = tr.goal[relabelled, 1]
     assert ((idx >= 1) & (idx <= horizon)).all()
-    if strategy == "future":
+    if strategy in ("future", "futureactual"):
         assert (idx >= tr.t[relabelled] + 1).all()
     assert np.array_equal(tr.reward, toy_reward(tr.achieved_goal_next, tr.goal))
 

@@ -21,7 +21,7 @@ CLIP = (-10.0, 0.0)  # [-1 / (1 - gamma), 0]
 
 def make(algo="td3", workers=1, **kw):
     cfg = resolve(make_config({"algo": algo, "hidden_size": 16, **kw}), SPEC.horizon)
-    demos = cfg.demos if cfg.demos.demos else None
+    demos = cfg.demos if cfg.demos.dataset else None
     return Learner(SPEC, cfg.agent, torch.device("cpu"), seed=0, demos=demos, workers=workers)
 
 
@@ -161,7 +161,7 @@ def per_worker_actor_loss(ln, b, rows, demo_rows):
 def test_bc_step_with_four_workers_is_the_sum_of_four_per_worker_losses():
     workers, per_worker, per_worker_demo = 4, 8, 4
     n, n_demo = workers * per_worker, workers * per_worker_demo
-    settings = {"demos": "x", "demo_batch": per_worker_demo, "batch_size": per_worker, "policy_delay": 1}
+    settings = {"dataset": "x", "demo_batch": per_worker_demo, "batch_size": per_worker, "policy_delay": 1}
     ln = make("td3", workers=workers, **settings)
     twin = make("td3", workers=workers, **settings)  # same seed: the same networks
     b = batch(n=n, seed=6, n_demo=n_demo)
@@ -188,7 +188,7 @@ def test_bc_step_with_four_workers_is_the_sum_of_four_per_worker_losses():
 
 def test_bc_loss_is_the_per_worker_sum_of_passing_rows():
     """The logged BC loss: the sum over passing demo rows / workers, not a mean over passing rows."""
-    settings = {"demos": "x", "demo_batch": 4, "batch_size": 8, "policy_delay": 1, "q_filter": True}
+    settings = {"dataset": "x", "demo_batch": 4, "batch_size": 8, "policy_delay": 1, "q_filter": True}
     ln = make("td3", workers=2, **settings)
     twin = make("td3", workers=2, **settings)
     b = batch(n=16, seed=7, n_demo=8)

@@ -59,10 +59,13 @@ def test_snapshot_round_trip(spec):
     assert np.array_equal(a.goal, b.goal) and np.array_equal(a.obs, b.obs)
 
 
-def test_million_transition_buffer_memory():
+def test_million_transition_buffer_holds_20000_episodes_in_float32_without_padding():
     from herkit.envs import EnvSpec
 
     push = EnvSpec("FetchPush-v4", 25, 3, 4, 1.0, 50)
     buf = ReplayBuffer(push, 1_000_000)
-    nbytes = sum(v.nbytes for v in buf.data.values())
-    assert nbytes < 1 << 30  # under 1 GiB for 1e6 transitions
+    assert buf.capacity == 20_000
+    # per episode: obs and achieved goals T + 1 rows, desired goals and actions T rows, 4 bytes each
+    per_episode = 4 * (51 * 25 + 51 * 3 + 50 * 3 + 50 * 4)
+    assert sum(v.nbytes for v in buf.data.values()) == 20_000 * per_episode  # 142.6 MB
+    assert all(v.dtype == np.float32 for v in buf.data.values())

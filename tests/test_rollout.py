@@ -128,7 +128,7 @@ def test_policy_acts_on_one_thread_with_the_same_result():
 
 
 def test_env_processes_default_follows_the_cores():
-    from herkit.train import env_processes
+    from herkit.rollout import default_rollout_processes as env_processes
 
     assert env_processes(None, 4, False, cores=2) == 0  # scarce cores: step in the learner's process
     assert env_processes(None, 2, False, cores=2) == 0

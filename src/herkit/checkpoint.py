@@ -11,68 +11,26 @@ file crafted to run code on load is refused.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import pickle
 import re
 import warnings
-from collections.abc import Callable
 from pathlib import Path
-from typing import IO, Any
+from typing import Any
 
 import numpy as np
 import torch
+
+from herkit.errors import HerkitError
+from herkit.files import atomic_write, atomic_write_text, fsync_dir, sha256_file
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 
 
-class CheckpointError(RuntimeError):
+class CheckpointError(HerkitError, RuntimeError):
     """A checkpoint cannot be used (missing, corrupt, unsafe, or from an incompatible version)."""
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write(path: Path, write: Callable[[IO[bytes]], object]) -> str:
-    """Write via ``write(file)`` to a temp file, fsync, rename over ``path``; return its sha256.
-
-    On any error (a full disk included) the temp file is removed and ``path`` is untouched.
-    """
-    tmp = path.with_name(path.name + ".tmp")
-    try:
-        with open(tmp, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        digest = sha256_file(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-    return digest
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write(path, lambda f: f.write(text.encode()))
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _read_manifest(directory: Path) -> dict[str, dict[str, Any]]:
@@ -118,7 +76,7 @@ def save(path: Path, state: dict[str, Any]) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
-    _fsync_dir(path.parent)
+    fsync_dir(path.parent)
     _record(
         path.parent,
         path.name,

@@ -7,7 +7,6 @@ training faults exit 1; Ctrl-C exits 130 and SIGTERM 143, after a checkpoint.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
 import signal
@@ -17,17 +16,18 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from herkit import __version__
+from herkit.errors import EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM, EXIT_USAGE, HerkitError, UsageError
 
-EXIT_USAGE, EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM = 2, 1, 130, 143
-# Settings that may change when a run is resumed (they do not change what is learned).
-RESUMABLE_OVERRIDES = {"epochs", "stop_at_success", "device", "threads", "env_processes", "fused_mlp"}
-
-
-class UsageError(Exception):
-    pass
+# Old flags that still work, with a one-line warning (herkit.config converts them).
+DEPRECATED_FLAGS = {
+    "--env-processes": "rollout_processes",
+    "--overlap": "overlap_rollouts",
+    "--fast-obs": "fetch_fast_obs",
+    "--replay-prob": "replay_prob",
+    "--loss-weights": "loss_weights",
+    "--fused-mlp": "fused_mlp",
+}
 
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
@@ -41,8 +41,8 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
         for f in dataclasses.fields(cls):
             flag = "--" + (f.metadata.get("flag") or f.name.replace("_", "-"))
             default = getattr(getattr(defaults, section), f.name)
-            shown = "env/algo dependent" if default is None else default
-            help_text = f"{f.metadata['help']} [default: {shown}]"
+            shown = f.metadata["auto"] or default
+            help_text = f"{f.metadata['help']} [default: {shown}]".replace("%", "%%")
             if isinstance(default, bool):
                 group.add_argument(
                     flag, dest=f.name, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS, help=help_text
@@ -50,6 +50,16 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
             else:
                 # Values are checked by config.validate, so every mistake reads the same way.
                 group.add_argument(flag, dest=f.name, default=argparse.SUPPRESS, metavar=f.name.upper(), help=help_text)
+    for flag, dest in DEPRECATED_FLAGS.items():
+        if dest in ("overlap_rollouts", "fetch_fast_obs", "fused_mlp"):
+            parser.add_argument(
+                flag, dest=flag[2:].replace("-", "_"), action=argparse.BooleanOptionalAction,
+                default=argparse.SUPPRESS, help=argparse.SUPPRESS,
+            )  # fmt: skip
+        else:
+            parser.add_argument(
+                flag, dest=flag[2:].replace("-", "_"), default=argparse.SUPPRESS, help=argparse.SUPPRESS
+            )
 
 
 def _policy_args(parser: argparse.ArgumentParser, episodes: int, episodes_help: str) -> None:
@@ -102,6 +112,17 @@ def build_parser() -> argparse.ArgumentParser:
     _policy_args(ev, episodes=50, episodes_help="episodes to run")
     ev.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     ev.add_argument("--video", metavar="FILE", help="also render 3 episodes to FILE (.mp4, .gif or .png)")
+
+    ex = sub.add_parser(
+        "export",
+        help="write a run's policy as one small file (actor, normaliser, env spec)",
+        description="Write the deterministic policy of a run (its best checkpoint by default) as a small "
+        "weights-only file, without optimiser state or replay buffer: loadable with herkit.load_policy, "
+        "herkit eval, herkit render and herkit demos record.",
+    )
+    ex.add_argument("path", help="run directory or checkpoint file")
+    ex.add_argument("--checkpoint", choices=("best", "latest"), default="best", help="which checkpoint (default best)")
+    ex.add_argument("-o", "--out", required=True, help="output file, e.g. policy.pt")
 
     pl = sub.add_parser(
         "plot",
@@ -174,7 +195,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     from herkit.config import field_table
 
-    names = {name for _, name, _ in field_table()}
+    names = {name for _, name, _ in field_table()} | {flag[2:].replace("-", "_") for flag in DEPRECATED_FLAGS}
     return {k: v for k, v in vars(args).items() if k in names}
 
 
@@ -195,25 +216,27 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 def _train(args: argparse.Namespace, world: Any) -> int:
     from herkit import distributed
-    from herkit.config import describe, load_file, make_config, resolve
+    from herkit.config import describe, load_file, make_config, resolve, resumable_fields
     from herkit.envs import probe
-    from herkit.train import Interrupted, Trainer, default_run_dir, load_resume_state, processes_of
+    from herkit.rundir import RunDir, default_run_dir
+    from herkit.signals import Interrupted, stop_on_signals
+    from herkit.state import load_resume_state, processes_of
+    from herkit.train import Trainer
 
     say = print if world.main else (lambda *a, **k: None)
     overrides = _overrides(args)
     if args.resume:
         if args.config:
             raise UsageError("--resume takes the run's saved config; do not pass --config")
-        fixed = sorted(set(overrides) - RESUMABLE_OVERRIDES)
+        allowed = resumable_fields()
+        fixed = sorted(set(overrides) - allowed)
         if fixed:
-            raise UsageError(
-                f"--resume cannot change {', '.join(fixed)} (only {', '.join(sorted(RESUMABLE_OVERRIDES))})"
-            )
+            raise UsageError(f"--resume cannot change {', '.join(fixed)} (only {', '.join(sorted(allowed))})")
         run_dir = Path(args.resume)
         if world.size == 1 and (n := processes_of(run_dir)) > 1:  # a --processes run: start its ranks again
             return distributed.launch(n, args.argv)
         saved, state = load_resume_state(run_dir, world)
-        config = make_config({**_flat(saved), **overrides})
+        config = make_config({**_flat(saved), **overrides}, quiet=True)
         trainer = Trainer(config, run_dir, resume_state=state, world=world)
         say(f"resuming {run_dir} after epoch {trainer.progress.epoch} (cycle {trainer.progress.cycle})", flush=True)
     else:
@@ -224,35 +247,38 @@ def _train(args: argparse.Namespace, world: Any) -> int:
             print(describe(resolve(config, spec.horizon)))
             return 0
         # Rank 0 names the run (the default name has a time stamp); the others write under it too.
-        run_dir = distributed.broadcast_object(Path(config.train.out) if config.train.out else default_run_dir(config))
-        if (run_dir / "checkpoints" / "latest.pt").exists():
+        chosen = config.train.run_dir
+        run_dir = distributed.broadcast_object(Path(chosen) if chosen else default_run_dir(config))
+        if RunDir(run_dir).has_checkpoint():
             raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
         if world.size == 1 and config.train.processes > 1:
             spec, _ = probe(config.env.env_id)  # bad settings fail here once, not in every rank
             resolve(config, spec.horizon)
             # Every rank must write under the same name, so a default one is fixed here.
-            out = [] if config.train.out else ["--out", str(run_dir)]
+            out = [] if chosen else ["--out", str(run_dir)]
             return distributed.launch(config.train.processes, [*args.argv, *out])
         trainer = Trainer(config, run_dir, world=world)
     if world.main:
-        trainer.write_run_files()
+        trainer.write_run_files(args.argv)
     cfg = trainer.config
     processes = f", {world.size} processes" if world.size > 1 else ""
+    preset = f", preset {cfg.train.preset}" if cfg.train.preset != "paper" else ""
     say(
         f"herkit {__version__}: {cfg.agent.algo.upper()}+HER on {cfg.env.env_id}, {cfg.train.epochs} epochs x "
         f"{cfg.train.cycles} cycles, workers {cfg.train.workers} (batch {cfg.total_batch_size}{processes}), "
-        f"device {trainer.device}, seed {cfg.train.seed}\nrun directory: {run_dir}",
+        f"{cfg.agent.precision}{preset}, device {trainer.device}, seed {cfg.train.seed}\nrun directory: {run_dir}",
         flush=True,
     )
     try:
-        rows = trainer.run()
-    except Interrupted as stop:
+        with stop_on_signals(echo=lambda line: say(line, flush=True)) as stop:
+            rows = trainer.run(stop)
+    except Interrupted as stopped:
         say(
-            f"stopped by {stop}; checkpoint written to {run_dir / 'checkpoints' / 'latest.pt'}; "
+            f"stopped by {stopped}; checkpoint written to {RunDir(run_dir).latest()}; "
             f"continue with: herkit train --resume {run_dir}",
             file=sys.stderr,
         )
-        return EXIT_SIGTERM if stop.signum == 15 else EXIT_SIGINT
+        return EXIT_SIGTERM if stopped.signum == signal.SIGTERM else EXIT_SIGINT
     if rows:
         best = max(reversed(rows), key=lambda r: r["test/success_rate"])  # the latest of ties, as best.pt
         if trainer.solved():
@@ -283,6 +309,14 @@ def cmd_eval(args: argparse.Namespace) -> int:
         print(json.dumps({**result.to_dict(), "path": str(args.path), "checkpoint": args.checkpoint, "video": video}))
     else:
         print(result.summary())
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from herkit.policy import export_policy
+
+    out = export_policy(Path(args.path), args.checkpoint, Path(args.out))
+    print(f"wrote {out} ({out.stat().st_size / 1024:.0f} KB)")
     return 0
 
 
@@ -359,34 +393,18 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
-    from herkit import demos, load_policy, resolve_checkpoint
+    from herkit import demos
     from herkit.envs import probe
 
     if args.demos_command == "record":
         if args.episodes <= 0:
             raise UsageError(f"--episodes must be > 0, got {args.episodes}")
-        ckpt = resolve_checkpoint(args.path, args.checkpoint)
-        policy = load_policy(args.path, which=args.checkpoint)
         start = time.perf_counter()
-        recorded, attempts = demos.record_from_policy(policy, args.episodes, args.seed, args.max_attempts)
-        run_dir = Path(args.path) if Path(args.path).is_dir() else None
-        out = Path(args.out) if args.out else (run_dir or ckpt.parent) / f"demos-{args.checkpoint}-{args.episodes}"
-        from herkit import checkpoint
-
-        state = checkpoint.load(ckpt)
-        meta = {
-            "source_run": str(run_dir or ckpt.parent),
-            "source_checkpoint": str(ckpt),
-            "algo": state.get("config", {}).get("agent", {}).get("algo", "?"),
-            "herkit_version": __version__,
-            "attempts": attempts,
-            "seed": args.seed,
-            "epoch": state.get("progress", {}).get("epoch"),
-        }
-        recorded = dataclasses.replace(
-            recorded, metadata=meta, epochs=np.full(recorded.n_episodes, meta["epoch"] or -1, np.int64)
-        )
-        spec, _ = probe(policy.env_id)
+        path = Path(args.path)
+        recorded, attempts = demos.record_checkpoint(path, args.checkpoint, args.episodes, args.seed, args.max_attempts)
+        source = path if path.is_dir() else path.parent
+        out = Path(args.out) if args.out else source / f"demos-{args.checkpoint}-{args.episodes}"
+        spec, _ = probe(recorded.env_id)
         demos.save(recorded, out, spec)
         print(
             f"recorded {recorded.n_episodes} successful episodes in {attempts} attempts "
@@ -424,16 +442,6 @@ def cmd_demos(args: argparse.Namespace) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from herkit.checkpoint import CheckpointError
-    from herkit.config import ConfigError
-    from herkit.demos import DemoError
-    from herkit.envs import EnvError
-    from herkit.render import RenderError
-    from herkit.results import ResultsError
-    from herkit.rollout import WorkerError
-    from herkit.sweep import SweepError
-    from herkit.train import TrainingError
-
     parser = build_parser()
     args = parser.parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)  # what `--processes N` relaunches
@@ -441,32 +449,21 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return EXIT_USAGE
     warnings.formatwarning = lambda msg, cat, *a, **k: f"herkit: warning: {msg}\n"  # type: ignore[assignment]
+    commands = {
+        "train": cmd_train,
+        "eval": cmd_eval,
+        "export": cmd_export,
+        "demos": cmd_demos,
+        "plot": cmd_plot,
+        "report": cmd_report,
+        "render": cmd_render,
+        "sweep": cmd_sweep,
+    }
     try:
-        commands = {
-            "train": cmd_train,
-            "eval": cmd_eval,
-            "demos": cmd_demos,
-            "plot": cmd_plot,
-            "report": cmd_report,
-            "render": cmd_render,
-            "sweep": cmd_sweep,
-        }
         return commands[args.command](args)
-    except (
-        UsageError,
-        ConfigError,
-        EnvError,
-        CheckpointError,
-        DemoError,
-        ResultsError,
-        RenderError,
-        SweepError,
-    ) as exc:
+    except HerkitError as exc:  # bad input (exit 2) or a fault (exit 1), as one line
         print(f"herkit: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except (TrainingError, WorkerError) as exc:
-        print(f"herkit: error: {exc}", file=sys.stderr)
-        return EXIT_FAULT
+        return exc.exit_code
     except KeyboardInterrupt:
         print("herkit: interrupted", file=sys.stderr)
         return EXIT_SIGINT

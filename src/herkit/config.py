@@ -1,13 +1,16 @@
-"""Configuration: frozen dataclasses, one docstring-like help line per field.
+"""Configuration: frozen dataclasses, one help line per field.
 
 The defaults are the paper's recipe (its section VI) with OpenAI Baselines' HER
-semantics. A few defaults depend on the env or the algorithm (gamma from the
-horizon, 10 cycles on FetchReach, the TD3 switches); they are ``None`` here and
-filled in by :func:`resolve`, so a saved config always holds concrete values.
+semantics. Some defaults depend on the env or on other settings (gamma from the
+horizon, 10 cycles and 1 worker on FetchReach, the TD3 switches); such a field
+holds ``AUTO`` until :func:`resolve` fills it, and only resolved configs reach the
+learner and the trainer (a saved config always holds concrete values).
 
 Every field becomes a ``herkit train`` flag (``--batch-size``) and a key of a
 TOML / YAML config file (flat, or under ``[env]``, ``[her]``, ``[agent]``,
-``[train]``). Precedence: defaults < config file < command line.
+``[train]``, ``[demos]``). Precedence: defaults < preset < config file < command
+line. A field's metadata holds what the code needs to know of it: its help line,
+choices, range, whether ``--resume`` may change it, and its name in Baselines.
 """
 
 from __future__ import annotations
@@ -17,28 +20,64 @@ import math
 import tomllib
 import types
 import typing
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from herkit.errors import HerkitError
+
 ALGOS = ("ddpg", "td3")
-REPLAY_STRATEGIES = ("future", "final", "episode", "none")
+REPLAY_STRATEGIES = ("future", "futureactual", "final", "episode", "none")
 DEVICES = ("auto", "cpu", "cuda")
-PRECISIONS = ("fp32", "bf16")
+PRECISIONS = ("fp32", "bf16", "bf16-hidden")
 TARGET_UPDATES = ("cycle", "actor_step")
 BUFFER_OVERWRITES = ("fifo", "random")
-LOSS_WEIGHTS = ("paper", "baselines")
-# (rl_weight, bc_weight) of each preset: the paper adds the losses with equal weight;
-# Baselines (Nair et al.'s variant) used 0.001 x RL + 0.0078 x BC.
-LOSS_WEIGHT_PRESETS = {"paper": (1.0, 1.0), "baselines": (0.001, 0.0078)}
 
 
-class ConfigError(ValueError):
+class ConfigError(HerkitError, ValueError):
     """A user-facing configuration mistake (printed as one line, exit status 2)."""
 
 
-def _f(default: Any, help: str, flag: str | None = None, choices: tuple[str, ...] | None = None) -> Any:
-    return field(default=default, metadata={"help": help, "flag": flag, "choices": choices})
+class _Auto:
+    """The value of a field that :func:`resolve` fills in from the env and the other settings."""
+
+    def __repr__(self) -> str:
+        return "auto"
+
+    def __reduce__(self) -> str:
+        return "AUTO"
+
+
+AUTO: Any = _Auto()
+
+# Value ranges a field may declare (metadata "range"); validate() enforces them.
+POSITIVE, NON_NEGATIVE, UNIT, UNIT_OPEN = "> 0", ">= 0", "in [0, 1]", "in [0, 1)"
+
+
+def _f(
+    default: Any,
+    help: str,
+    *,
+    flag: str | None = None,
+    choices: tuple[str, ...] | None = None,
+    range: str | None = None,
+    auto: str | None = None,
+    resumable: bool = False,
+    baselines: str | None = None,
+) -> Any:
+    """A config field. ``auto``: the rule :func:`resolve` applies (the field defaults to AUTO);
+    ``resumable``: ``--resume`` may change it (it does not change what is learned)."""
+    metadata = {
+        "help": help,
+        "flag": flag,
+        "choices": choices,
+        "range": range,
+        "auto": auto,
+        "resumable": resumable,
+        "baselines": baselines,
+    }
+    return field(default=AUTO if auto else default, metadata=metadata)
 
 
 @dataclass(frozen=True)
@@ -46,103 +85,182 @@ class EnvConfig:
     env_id: str = _f(
         "FetchReach-v4", "Gymnasium goal-env id (Fetch v4 tasks or any env with the goal-env API)", flag="env"
     )
-    fast_obs: bool = _f(True, "Fetch: observations by cached indices, bitwise equal to the env's own, faster steps")
+    fetch_fast_obs: bool = _f(
+        True, "Fetch: read observations by cached indices (bitwise the env's own, fewer Python lookups per step)"
+    )
 
 
 @dataclass(frozen=True)
 class HerConfig:
     replay_strategy: str = _f(
-        "future", "HER goal relabelling: future | final | episode | none", choices=REPLAY_STRATEGIES
+        "future",
+        "HER goal relabelling: future | futureactual (half the relabelled goals are desired goals of other "
+        "episodes, as spitis/mrl) | final | episode | none (HER off)",
+        choices=REPLAY_STRATEGIES,
+        baselines="replay_strategy",
     )
-    replay_k: float = _f(4.0, "relabelled-to-real ratio k; replay probability = 1 - 1/(1+k); 0 switches HER off")
-    replay_prob: float | None = _f(None, "probability a sampled transition is relabelled (default: from replay_k)")
+    replay_k: float = _f(
+        4.0,
+        "relabelled-to-real ratio k: a sampled transition is relabelled with probability k / (1 + k)",
+        range=POSITIVE,
+        baselines="replay_k",
+    )
+
+    @property
+    def replay_prob(self) -> float:
+        """The probability that a sampled transition gets a relabelled goal."""
+        if self.replay_strategy == "none":
+            return 0.0
+        return 1.0 - 1.0 / (1.0 + self.replay_k)  # Baselines: future_p = 1 - 1 / (1 + replay_k); inf gives 1
 
 
 @dataclass(frozen=True)
 class AgentConfig:
     algo: str = _f("td3", "ddpg | td3 (DDPG = same learner, one critic, no smoothing, no delay)", choices=ALGOS)
-    hidden_size: int = _f(256, "units per hidden layer of actor and critic")
-    hidden_layers: int = _f(3, "hidden layers of actor and critic (ReLU)")
-    actor_lr: float = _f(1e-3, "Adam learning rate of the actor")
-    critic_lr: float = _f(1e-3, "Adam learning rate of the critic(s)")
-    gamma: float | None = _f(None, "discount (default 1 - 1/T, T the episode length: 0.98 on Fetch)")
-    polyak: float = _f(0.95, "target <- polyak * target + (1 - polyak) * online")
-    action_l2: float = _f(1.0, "weight of the L2 penalty on (action / max_action) in the actor loss")
-    clip_obs: float = _f(200.0, "raw observations and goals are clipped to [-clip_obs, clip_obs]")
-    clip_norm: float = _f(5.0, "normalised inputs are clipped to [-clip_norm, clip_norm]")
-    norm_eps: float = _f(0.01, "normaliser std floor: std = sqrt(max(eps^2, var))")
-    clip_return: bool = _f(True, "clip critic targets to [-1/(1-gamma), 0] (Fetch rewards are in {-1, 0})")
-    n_critics: int | None = _f(None, "critics; target uses their min (default: td3 2, ddpg 1)")
-    target_noise: float | None = _f(None, "std of target-policy smoothing noise (default: td3 0.2, ddpg 0)")
-    target_noise_clip: float = _f(0.5, "smoothing noise is clipped to [-c, c]")
-    policy_delay: int | None = _f(None, "critic updates per actor update (default: td3 2, ddpg 1)")
+    hidden_size: int = _f(256, "units per hidden layer of actor and critic", range=POSITIVE, baselines="hidden")
+    hidden_layers: int = _f(3, "hidden layers of actor and critic (ReLU)", range=POSITIVE, baselines="layers")
+    actor_lr: float = _f(1e-3, "Adam learning rate of the actor", range=POSITIVE, baselines="pi_lr")
+    critic_lr: float = _f(1e-3, "Adam learning rate of the critic(s)", range=POSITIVE, baselines="Q_lr")
+    gamma: float = _f(None, "discount", auto="1 - 1/T, T the episode length: 0.98 on Fetch", range=UNIT_OPEN)
+    polyak: float = _f(
+        None,
+        "target <- polyak * target + (1 - polyak) * online",
+        auto="0.95 with target_update cycle (the paper); 0.995 with actor_step (TD3), which moves the targets "
+        "20x per cycle",
+        range=UNIT,
+        baselines="polyak",
+    )
+    action_l2: float = _f(
+        1.0, "weight of the L2 penalty on (action / max_action) in the actor loss", range=NON_NEGATIVE,
+        baselines="action_l2",
+    )  # fmt: skip
+    clip_obs: float = _f(
+        200.0, "raw observations and goals are clipped to [-clip_obs, clip_obs]", range=POSITIVE, baselines="clip_obs"
+    )
+    clip_norm: float = _f(
+        5.0, "normalised inputs are clipped to [-clip_norm, clip_norm]", range=POSITIVE, baselines="norm_clip"
+    )
+    norm_eps: float = _f(
+        0.01, "normaliser std floor: std = sqrt(max(eps^2, var))", range=POSITIVE, baselines="norm_eps"
+    )
+    clip_return: bool = _f(
+        True, "clip critic targets to [-1/(1-gamma), 0] (Fetch rewards are in {-1, 0})", baselines="clip_return"
+    )
+    n_critics: int = _f(None, "critics; the target uses their min", auto="td3 2, ddpg 1")
+    target_noise: float = _f(
+        None, "std of target-policy smoothing noise (x max_action)", auto="td3 0.2, ddpg 0", range=NON_NEGATIVE
+    )
+    target_noise_clip: float = _f(0.5, "smoothing noise is clipped to [-c, c]", range=NON_NEGATIVE)
+    policy_delay: int = _f(None, "critic updates per actor update", auto="td3 2, ddpg 1", range=POSITIVE)
     target_update: str = _f(
         "cycle",
         "when target nets move: cycle (Baselines: once after each cycle's batches) | actor_step (TD3 paper)",
         choices=TARGET_UPDATES,
     )
     precision: str = _f(
-        "fp32", "learner matmul precision: fp32 | bf16 (autocast; fp32 weights, losses)", choices=PRECISIONS
-    )
-    fused_mlp: bool = _f(
-        False,
-        "CPU bf16: learner MLPs as oneDNN fused linear+ReLU with a hand-written backward (bitwise the "
-        "autocast maths; faster updates on one thread at batch 1024, no faster per epoch here: README)",
+        "fp32",
+        "learner matmuls: fp32 | bf16 (autocast: every layer) | bf16-hidden (the hidden-to-hidden layers only; "
+        "inputs and outputs such as Q stay fp32). Weights, optimiser and losses stay fp32",
+        choices=PRECISIONS,
     )
 
 
 @dataclass(frozen=True)
 class TrainConfig:
-    epochs: int = _f(50, "training epochs")
-    stop_at_success: float | None = _f(
-        None, "stop after the first epoch whose test success rate reaches this (e.g. 0.9); default: all epochs"
+    preset: str = _f(
+        "paper",
+        "named bundle of settings under the config file and the command line: paper (the paper's recipe)",
     )
-    cycles: int | None = _f(None, "cycles per epoch (default 50; 10 on FetchReach, as in Baselines)")
-    rollouts_per_worker: int = _f(2, "training episodes per worker per cycle")
-    batches_per_cycle: int = _f(40, "gradient updates per cycle")
-    batch_size: int = _f(256, "transitions per update per worker (the learner uses workers x batch_size)")
-    buffer_size: int = _f(1_000_000, "replay capacity in transitions")
+    epochs: int = _f(50, "training epochs", range=NON_NEGATIVE, resumable=True, baselines="n_epochs")
+    stop_at_success: float | None = _f(
+        None,
+        "stop after the first epoch whose test success rate reaches this (e.g. 0.9); default: all epochs",
+        range=UNIT,
+        resumable=True,
+    )
+    cycles: int = _f(None, "cycles per epoch", auto="10 on FetchReach (as Baselines), else 50", range=POSITIVE,
+                     baselines="n_cycles")  # fmt: skip
+    rollouts_per_worker: int = _f(
+        2, "training episodes per worker per cycle", range=POSITIVE, baselines="rollout_batch_size"
+    )
+    batches_per_cycle: int = _f(40, "gradient updates per cycle", range=POSITIVE, baselines="n_batches")
+    batch_size: int = _f(
+        256, "transitions per update per worker (the learner uses workers x batch_size)", range=POSITIVE,
+        baselines="batch_size",
+    )  # fmt: skip
+    buffer_size: int = _f(
+        1_000_000,
+        "replay capacity in transitions per worker, as Baselines' MPI workers (the run holds workers x this)",
+        range=POSITIVE,
+        baselines="buffer_size",
+    )
     buffer_overwrite: str = _f(
         "fifo", "when full: fifo (oldest episode first) | random (Baselines: random episode)", choices=BUFFER_OVERWRITES
     )
-    test_rollouts: int = _f(10, "deterministic test episodes per worker per epoch")
-    random_eps: float = _f(0.3, "probability of a uniformly random action in training rollouts")
-    noise_eps: float = _f(0.2, "std of Gaussian action noise (x max_action) in training rollouts")
-    workers: int = _f(1, "paper's MPI workers: N x episodes per cycle, N x test episodes, batch N x batch_size")
-    overlap: bool = _f(
-        False, "worker processes step the next cycle's episodes while the learner trains (policy one cycle old)"
+    test_rollouts: int = _f(
+        10, "deterministic test episodes per worker per epoch", range=NON_NEGATIVE, baselines="n_test_rollouts"
     )
-    env_processes: int | None = _f(
+    random_eps: float = _f(
+        0.3, "probability of a uniformly random action in training rollouts", range=UNIT, baselines="random_eps"
+    )
+    noise_eps: float = _f(
+        0.2, "std of Gaussian action noise (x max_action) in training rollouts", range=NON_NEGATIVE,
+        baselines="noise_eps",
+    )  # fmt: skip
+    workers: int = _f(
         None,
-        "processes the rollout envs step in; 0 = the learner's process (same data either way). Default: one per "
-        "worker with several workers and more cores than workers, else 0; with overlap, one per worker up to "
-        "cores - 1",
+        "the paper's MPI workers: N x episodes per cycle, N x test episodes, batch N x batch_size",
+        auto="1 on FetchReach, else 4 as the paper (one worker does not learn FetchPush in 20 epochs)",
+        range=POSITIVE,
+        baselines="num_cpu",
     )
     processes: int = _f(
         1,
         "training processes on this machine (torch.distributed): each steps workers / processes of the workers "
         "into its own buffer and the processes average gradients, as Baselines' MPI workers did; under torchrun, "
         "torchrun's process count is used instead",
+        range=POSITIVE,
+    )
+    rollout_processes: int | None = _f(
+        None,
+        "processes the rollout envs step in; 0 = the learner's process (same data either way). Default: one per "
+        "worker with several workers and more cores than workers, else 0; with overlap_rollouts, one per worker "
+        "up to cores - 1",
+        range=NON_NEGATIVE,
+        resumable=True,
+    )
+    overlap_rollouts: bool = _f(
+        False,
+        "rollout processes step the next cycle's episodes while the learner trains (the policy is one cycle old)",
+    )
+    threads: int | None = _f(
+        None,
+        "torch CPU threads per training process (default: its share of the cores; with overlap_rollouts, one fewer)",
+        range=POSITIVE,
+        resumable=True,
     )
     seed: int = _f(0, "random seed (networks, sampling, env resets)")
-    device: str = _f("auto", "learner device: auto | cpu | cuda", choices=DEVICES)
-    threads: int | None = _f(
-        None, "torch CPU threads per learner (default: its share of the cores; with overlap, one fewer)"
-    )
-    out: str | None = _f(None, "run directory (default runs/ENV-ALGO-sSEED-TIMESTAMP)")
+    device: str = _f("auto", "learner device: auto | cpu | cuda", choices=DEVICES, resumable=True)
+    run_dir: str | None = _f(None, "run directory (default runs/ENV-ALGO-sSEED-TIMESTAMP)", flag="out")
     save_buffer: bool = _f(True, "snapshot the replay buffer with each checkpoint (needed for exact resume)")
 
 
 @dataclass(frozen=True)
 class DemoConfig:
-    demos: str | None = _f(None, "demo set to learn from: a Minari dataset path or id, or a Baselines .npz")
-    demo_batch: int = _f(128, "demo transitions per update per worker, out of batch_size")
-    q_filter: bool = _f(True, "apply the BC loss only where Q(s, a_demo) > Q(s, pi(s))")
-    loss_weights: str = _f(
-        "paper", "preset for rl_weight / bc_weight: paper (1, 1) | baselines (0.001, 0.0078)", choices=LOSS_WEIGHTS
+    dataset: str | None = _f(
+        None, "demo set to learn from: a Minari dataset path or id, or a Baselines .npz", flag="demos"
     )
-    bc_weight: float | None = _f(None, "weight of the BC loss in the actor loss (default: from loss_weights)")
-    rl_weight: float | None = _f(None, "weight of the RL actor loss (default: from loss_weights)")
+    demo_batch: int = _f(128, "demo transitions per update per worker, out of batch_size", range=NON_NEGATIVE)
+    q_filter: bool = _f(True, "apply the BC loss only where Q(s, a_demo) > Q(s, pi(s))", baselines="q_filter")
+    rl_weight: float = _f(
+        1.0, "weight of the RL actor loss (paper 1; Baselines 0.001)", range=NON_NEGATIVE, baselines="prm_loss_weight"
+    )
+    bc_weight: float = _f(
+        1.0,
+        "weight of the BC loss, a sum over each worker's demo rows (paper 1; Baselines 0.0078)",
+        range=NON_NEGATIVE,
+        baselines="aux_loss_weight",
+    )
     demo_her: bool = _f(True, "HER-relabel demo samples too (Baselines: yes)")
     demo_normalizer: bool = _f(True, "update the normaliser from the demos before training (Baselines: yes)")
     allow_pickle: bool = _f(False, "allow reading Baselines .npz demos, which need pickle (can run code)")
@@ -156,6 +274,22 @@ SECTIONS: dict[str, type] = {
     "train": TrainConfig,
     "demos": DemoConfig,
 }
+
+# Named bundles of settings, applied under the config file and the command line.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+}
+
+# Old names: renamed keys map to their new name; the others are converted (or dropped) with a warning.
+RENAMED = {
+    "fast_obs": "fetch_fast_obs",
+    "env_processes": "rollout_processes",
+    "overlap": "overlap_rollouts",
+    "out": "run_dir",
+    "demos": "dataset",
+    "env": "env_id",
+}
+QUIET_RENAMES = {"out", "demos", "env"}  # these are the flags' names: no warning
 
 
 @dataclass(frozen=True)
@@ -176,7 +310,11 @@ class Config:
     @property
     def total_demo_batch(self) -> int:
         """Demo rows per learner batch (0 without demos)."""
-        return self.train.workers * self.demos.demo_batch if self.demos.demos else 0
+        return self.train.workers * self.demos.demo_batch if self.demos.dataset else 0
+
+    @property
+    def resolved(self) -> bool:
+        return not any(getattr(getattr(self, s), n) is AUTO for s, n, _ in field_table())
 
 
 def field_table() -> list[tuple[str, str, dataclasses.Field[Any]]]:
@@ -188,21 +326,12 @@ def _field_index() -> dict[str, tuple[str, dataclasses.Field[Any]]]:
     return {name: (section, f) for section, name, f in field_table()}
 
 
-def _base_type(f: dataclasses.Field[Any]) -> tuple[type, bool]:
+def _base_type(section: str, f: dataclasses.Field[Any]) -> tuple[type, bool]:
     """The field's scalar type and whether None is allowed."""
-    hints = typing.get_type_hints(SECTIONS[_section_of(f)])
-    hint = hints[f.name]
-    args = typing.get_args(hint)
+    hint = typing.get_type_hints(SECTIONS[section])[f.name]
     if typing.get_origin(hint) in (typing.Union, types.UnionType):
-        return next(a for a in args if a is not type(None)), True
+        return next(a for a in typing.get_args(hint) if a is not type(None)), True
     return hint, False
-
-
-def _section_of(f: dataclasses.Field[Any]) -> str:
-    for section, cls in SECTIONS.items():
-        if f.name in {g.name for g in dataclasses.fields(cls)}:
-            return section
-    raise KeyError(f.name)
 
 
 def coerce(name: str, value: Any) -> Any:
@@ -210,8 +339,10 @@ def coerce(name: str, value: Any) -> Any:
     index = _field_index()
     if name not in index:
         raise ConfigError(f"unknown config key {name!r}")
-    _, f = index[name]
-    typ, optional = _base_type(f)
+    section, f = index[name]
+    typ, optional = _base_type(section, f)
+    if f.metadata["auto"] and (value is AUTO or (isinstance(value, str) and value.lower() == "auto")):
+        return AUTO
     if value is None or (isinstance(value, str) and value.lower() in ("none", "null") and optional):
         if optional:
             return None
@@ -224,9 +355,11 @@ def coerce(name: str, value: Any) -> Any:
                 return value.lower() in ("true", "yes", "1")
             raise ValueError
         if typ is int:
+            if isinstance(value, str) and "e" in value.lower():  # 1e6; 1.5e0 is not an int, nor is 1e999
+                value = float(value)
             if isinstance(value, bool) or (isinstance(value, float) and not value.is_integer()):
                 raise ValueError
-            return int(float(value)) if isinstance(value, str) and "e" in value.lower() else int(value)
+            return int(value)
         if typ is float:
             if isinstance(value, bool):
                 raise ValueError
@@ -265,10 +398,10 @@ def flatten(data: dict[str, Any], source: str = "config") -> dict[str, Any]:
     for key, value in data.items():
         key = key.replace("-", "_")
         if key in SECTIONS and isinstance(value, dict):
+            known = {f.name for f in dataclasses.fields(SECTIONS[key])}
             for sub, subvalue in value.items():
                 sub = sub.replace("-", "_")
-                known = {f.name for f in dataclasses.fields(SECTIONS[key])}
-                if sub not in known:
+                if sub not in known and sub not in RENAMED and sub not in _CONVERTED and sub != "loss_weights":
                     raise ConfigError(f"{source}: unknown key {sub!r} in section [{key}]")
                 flat[sub] = subvalue
         else:
@@ -276,12 +409,72 @@ def flatten(data: dict[str, Any], source: str = "config") -> dict[str, Any]:
     return flat
 
 
-def make_config(overrides: dict[str, Any] | None = None) -> Config:
-    """Build a Config from flat overrides (coerced, not yet resolved or validated)."""
+def _replay_k_from_prob(value: Any) -> float:
+    try:
+        p = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"replay_prob must be float, got {value!r}") from None
+    if not 0.0 < p <= 1.0:
+        raise ConfigError(f"replay_prob must be in (0, 1], got {p} (to switch HER off: --replay-strategy none)")
+    return math.inf if p == 1.0 else p / (1.0 - p)
+
+
+# Old keys converted to new ones: old name -> (new name, converter), or None (dropped).
+_CONVERTED: dict[str, tuple[str, typing.Callable[[Any], Any]] | None] = {
+    "replay_prob": ("replay_k", _replay_k_from_prob),
+    "fused_mlp": None,  # measured no faster per epoch; removed
+}
+_LOSS_WEIGHT_PRESETS = {"paper": (1.0, 1.0), "baselines": (0.001, 0.0078)}
+
+
+def _upgrade(overrides: dict[str, Any], quiet: bool) -> dict[str, Any]:
+    """Map old key names to new ones (one warning each, unless ``quiet``: a saved config)."""
+    out: dict[str, Any] = {}
+
+    def warn(text: str) -> None:
+        if not quiet:
+            warnings.warn(text, FutureWarning, stacklevel=3)
+
+    for key, value in overrides.items():
+        key = key.replace("-", "_")
+        if key in RENAMED:
+            new = RENAMED[key]
+            if key not in QUIET_RENAMES:
+                warn(f"{key} is now called {new}")
+            key = new
+        elif key == "loss_weights":
+            if value not in _LOSS_WEIGHT_PRESETS:
+                raise ConfigError(f"loss_weights must be one of paper, baselines; got {value!r}")
+            rl, bc = _LOSS_WEIGHT_PRESETS[value]
+            warn(f"loss_weights is replaced by rl_weight and bc_weight (here {rl} and {bc})")
+            out.setdefault("rl_weight", rl)
+            out.setdefault("bc_weight", bc)
+            continue
+        elif key in _CONVERTED:
+            rule = _CONVERTED[key]
+            if rule is None:
+                warn(f"{key} has no effect any more and is ignored")
+                continue
+            if "replay_k" in overrides:  # a saved config holds both; replay_k is the setting
+                continue
+            new, convert = rule
+            warn(f"{key} is replaced by {new}")
+            key, value = new, convert(value)
+        if key in ("rl_weight", "bc_weight") and value is None:  # saved before they had defaults
+            continue
+        out[key] = value
+    return out
+
+
+def make_config(overrides: dict[str, Any] | None = None, quiet: bool = False) -> Config:
+    """Build a Config from flat overrides over the preset they name (coerced; not yet resolved)."""
+    overrides = _upgrade(dict(overrides or {}), quiet)
+    preset = str(overrides.get("preset", "paper"))
+    if preset not in PRESETS:
+        raise ConfigError(f"preset must be one of {', '.join(PRESETS)}; got {preset!r}")
     per_section: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
     index = _field_index()
-    for name, value in (overrides or {}).items():
-        name = name.replace("-", "_")
+    for name, value in {**PRESETS[preset], **overrides}.items():
         if name not in index:
             raise ConfigError(f"unknown config key {name!r} (see `herkit train --print-config`)")
         per_section[index[name][0]][name] = coerce(name, value)
@@ -289,31 +482,28 @@ def make_config(overrides: dict[str, Any] | None = None) -> Config:
 
 
 def resolve(config: Config, horizon: int) -> Config:
-    """Fill the env- and algorithm-dependent defaults; validate; return a concrete Config."""
+    """Fill every AUTO field from the env and the other settings; validate; return a concrete Config."""
     validate(config)
-    td3 = config.agent.algo == "td3"
+    a, t = config.agent, config.train
+    td3 = a.algo == "td3"
+    reach = config.env.env_id.startswith("FetchReach")
+
+    def pick(value: Any, default: Any) -> Any:
+        return default if value is AUTO else value
+
     agent = dataclasses.replace(
-        config.agent,
-        gamma=config.agent.gamma if config.agent.gamma is not None else 1.0 - 1.0 / horizon,
-        n_critics=config.agent.n_critics if config.agent.n_critics is not None else (2 if td3 else 1),
-        target_noise=config.agent.target_noise if config.agent.target_noise is not None else (0.2 if td3 else 0.0),
-        policy_delay=config.agent.policy_delay if config.agent.policy_delay is not None else (2 if td3 else 1),
+        a,
+        gamma=pick(a.gamma, 1.0 - 1.0 / horizon),
+        polyak=pick(a.polyak, 0.995 if a.target_update == "actor_step" else 0.95),
+        n_critics=pick(a.n_critics, 2 if td3 else 1),
+        target_noise=pick(a.target_noise, 0.2 if td3 else 0.0),
+        policy_delay=pick(a.policy_delay, 2 if td3 else 1),
     )
-    her = config.her
-    if her.replay_prob is None:
-        prob = 0.0 if her.replay_strategy == "none" else 1.0 - 1.0 / (1.0 + her.replay_k)
-        her = dataclasses.replace(her, replay_prob=prob)
-    cycles = config.train.cycles
-    if cycles is None:
-        cycles = 10 if config.env.env_id.startswith("FetchReach") else 50
-    train = dataclasses.replace(config.train, cycles=cycles)
-    rl_weight, bc_weight = LOSS_WEIGHT_PRESETS[config.demos.loss_weights]
-    demos = dataclasses.replace(
-        config.demos,
-        rl_weight=config.demos.rl_weight if config.demos.rl_weight is not None else rl_weight,
-        bc_weight=config.demos.bc_weight if config.demos.bc_weight is not None else bc_weight,
+    train = dataclasses.replace(
+        t, cycles=pick(t.cycles, 10 if reach else 50), workers=pick(t.workers, 1 if reach else 4)
     )
-    resolved = Config(env=config.env, her=her, agent=agent, train=train, demos=demos)
+    resolved = dataclasses.replace(config, agent=agent, train=train)
+    assert resolved.resolved, "a field marked auto has no rule in resolve()"
     validate(resolved)
     return resolved
 
@@ -322,90 +512,78 @@ def validate(config: Config) -> None:
     """Reject invalid settings before any work starts (one ConfigError per mistake)."""
     for section, name, f in field_table():
         value = getattr(getattr(config, section), name)
-        choices = f.metadata.get("choices")
+        if value is AUTO or value is None:
+            continue
+        choices = f.metadata["choices"]
         if choices and value not in choices:
             raise ConfigError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
-        if isinstance(value, float) and not math.isfinite(value):
+        if isinstance(value, float) and not math.isfinite(value) and name != "replay_k":
             raise ConfigError(f"{name} must be finite, got {value}")
-
-    def positive(name: str, value: float | None, allow_zero: bool = False) -> None:
-        if value is None:
-            return
-        if value < 0 or (value == 0 and not allow_zero):
-            raise ConfigError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value}")
-
-    def unit(name: str, value: float | None, closed_high: bool = True) -> None:
-        if value is None:
-            return
-        if not (0.0 <= value <= 1.0) or (not closed_high and value == 1.0):
-            raise ConfigError(f"{name} must be in [0, 1{']' if closed_high else ')'}, got {value}")
-
-    t, a, h = config.train, config.agent, config.her
-    for name in ("batch_size", "batches_per_cycle", "buffer_size", "rollouts_per_worker", "workers", "processes"):
-        positive(name, getattr(t, name))
-    if t.workers % t.processes:
+        allowed = f.metadata["range"]
+        if allowed and not isinstance(value, bool):
+            ok = {
+                POSITIVE: value > 0,
+                NON_NEGATIVE: value >= 0,
+                UNIT: 0.0 <= value <= 1.0,
+                UNIT_OPEN: 0.0 <= value < 1.0,
+            }[allowed]
+            if not ok:
+                raise ConfigError(f"{name} must be {allowed}, got {value}")
+    t, a, d = config.train, config.agent, config.demos
+    if t.workers is not AUTO and t.workers % t.processes:
         raise ConfigError(f"workers ({t.workers}) must split evenly over processes ({t.processes})")
-    positive("epochs", t.epochs, allow_zero=True)
-    positive("cycles", t.cycles)
-    positive("test_rollouts", t.test_rollouts, allow_zero=True)
-    positive("threads", t.threads)
-    positive("env_processes", t.env_processes, allow_zero=True)
-    if t.overlap and t.env_processes == 0:
+    if t.overlap_rollouts and t.rollout_processes == 0:
         raise ConfigError(
-            "overlap steps the envs in worker processes while the learner trains; env_processes must be > 0"
+            "overlap_rollouts steps the envs in rollout processes while the learner trains; "
+            "rollout_processes must be > 0"
         )
-    positive("hidden_size", a.hidden_size)
-    positive("hidden_layers", a.hidden_layers)
-    positive("actor_lr", a.actor_lr)
-    positive("critic_lr", a.critic_lr)
-    positive("clip_obs", a.clip_obs)
-    positive("clip_norm", a.clip_norm)
-    positive("norm_eps", a.norm_eps)
-    positive("action_l2", a.action_l2, allow_zero=True)
-    positive("target_noise", a.target_noise, allow_zero=True)
-    positive("target_noise_clip", a.target_noise_clip, allow_zero=True)
-    positive("replay_k", h.replay_k, allow_zero=True)
-    positive("policy_delay", a.policy_delay)
-    if a.n_critics is not None and a.n_critics not in (1, 2):
+    if a.n_critics is not AUTO and a.n_critics not in (1, 2):
         raise ConfigError(f"n_critics must be 1 or 2, got {a.n_critics}")
-    unit("gamma", a.gamma, closed_high=False)
-    unit("polyak", a.polyak)
-    unit("replay_prob", h.replay_prob)
-    unit("random_eps", t.random_eps)
-    unit("stop_at_success", t.stop_at_success)
-    d = config.demos
-    positive("demo_batch", d.demo_batch, allow_zero=True)
-    positive("bc_weight", d.bc_weight, allow_zero=True)
-    positive("rl_weight", d.rl_weight, allow_zero=True)
-    if d.demos and d.demo_batch >= t.batch_size:
+    if d.dataset and d.demo_batch >= t.batch_size:
         raise ConfigError(f"demo_batch ({d.demo_batch}) must be smaller than batch_size ({t.batch_size})")
-    if d.demos and d.demo_batch == 0:
+    if d.dataset and d.demo_batch == 0:
         raise ConfigError("demo_batch must be > 0 when training with --demos")
-    positive("noise_eps", t.noise_eps, allow_zero=True)
 
 
 def describe(config: Config) -> str:
-    """The resolved config as TOML, with each field's one-line explanation as a comment."""
-    lines = ["# herkit config (defaults < config file < command line)"]
+    """The config as TOML, with each field's explanation (and its Baselines name) as a comment."""
+    lines = ["# herkit config (defaults < preset < config file < command line)"]
     for section, cls in SECTIONS.items():
         lines.append(f"\n[{section}]")
         for f in dataclasses.fields(cls):
             value = getattr(getattr(config, section), f.name)
             setting = f"{f.name} = {_toml_value(value)}"
-            lines.append(f"{setting:<34} # {f.metadata['help']}")
+            meta = f.metadata
+            notes = [meta["help"]]
+            if meta["auto"]:
+                notes.append(f"default: {meta['auto']}")
+            if meta["baselines"]:
+                notes.append(f"Baselines: {meta['baselines']}")
+            lines.append(f"{setting:<34} # {'; '.join(notes)}")
+        if section == "her":
+            lines.append(f"{'# replay_prob = ' + repr(round(config.her.replay_prob, 6)):<34} # derived from replay_k")
     return "\n".join(lines)
 
 
 def _toml_value(value: Any) -> str:
+    if value is AUTO:
+        return '"auto"'
     if value is None:
         return '"none"'
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
         return f'"{value}"'
+    if isinstance(value, float) and math.isinf(value):
+        return "inf"
     return repr(value)
 
 
+def resumable_fields() -> set[str]:
+    """Settings ``--resume`` may change (they do not change what is learned)."""
+    return {name for _, name, f in field_table() if f.metadata["resumable"]}
+
+
 def from_dict(data: dict[str, Any]) -> Config:
-    """Rebuild a Config saved with :meth:`Config.to_dict` (checkpoint, run dir)."""
-    return make_config(flatten(data))
+    """Rebuild a Config saved with :meth:`Config.to_dict` (checkpoint, run dir), old key names included."""
+    return make_config(flatten(data), quiet=True)

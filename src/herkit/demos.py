@@ -23,15 +23,16 @@ from typing import Any
 
 import numpy as np
 
-from herkit.envs import EnvSpec, RewardFn
+from herkit.errors import HerkitError
 from herkit.policy import Policy
 from herkit.replay import EPISODE_KEYS, episode_shapes
 from herkit.rollout import EpisodeBatch
+from herkit.spec import EnvSpec, RewardFn
 
 FORMAT = "herkit-demos/1"
 
 
-class DemoError(ValueError):
+class DemoError(HerkitError, ValueError):
     """A demo set is missing, unreadable, empty, non-finite or for another env (user-facing)."""
 
 
@@ -335,6 +336,72 @@ def load(
         demos = load_minari(source)
     check(demos, source=str(source))
     return demos
+
+
+def source_metadata(
+    source_run: Path | str, source_checkpoint: str, algo: str, seed: int, **extra: Any
+) -> dict[str, Any]:
+    """Where a demo set came from, as its metadata records it (``herkit demos info`` shows it)."""
+    from herkit import __version__
+
+    return {
+        "source_run": str(source_run),
+        "source_checkpoint": source_checkpoint,
+        "algo": algo,
+        "herkit_version": __version__,
+        "seed": seed,
+        **extra,
+    }
+
+
+class DemoRecorder:
+    """``--record-demos``: keeps every successful test episode with its epoch, and rewrites the set
+    at ``path`` (a Minari dataset) after each epoch that added one."""
+
+    def __init__(self, spec: EnvSpec, reward_fn: RewardFn, path: Path, metadata: dict[str, Any]) -> None:
+        self.spec, self.reward_fn, self.path = spec, reward_fn, path
+        self.recorded = empty(spec, metadata)
+
+    @property
+    def n_episodes(self) -> int:
+        return self.recorded.n_episodes
+
+    def add(self, batch: EpisodeBatch, epoch: int) -> None:
+        """Keep the successful episodes of ``batch``, test episodes of ``epoch`` (numbered from 1)."""
+        self.recorded = concat(self.recorded, successful(batch, self.spec.env_id, self.reward_fn, epoch=epoch))
+        if self.recorded.n_episodes:
+            save(self.recorded, self.path, self.spec)
+
+    def restore(self, epoch: int) -> None:
+        """On resume: what was written up to ``epoch`` (the set is written before each epoch's checkpoint)."""
+        if self.path.exists():
+            saved = load_minari(str(self.path))
+            self.recorded = replace(select(saved, saved.epochs <= epoch), metadata=self.recorded.metadata)
+
+
+def record_checkpoint(
+    path: Path, which: str, episodes: int, seed: int = 0, max_attempts: int | None = None
+) -> tuple[DemoSet, int]:
+    """``herkit demos record``: ``episodes`` successful episodes of a run's (or checkpoint's) policy,
+    with the source and the checkpoint's epoch in the metadata; also returns the attempts it took."""
+    from herkit import checkpoint
+    from herkit.rundir import resolve_checkpoint
+
+    ckpt = resolve_checkpoint(path, which)
+    state = checkpoint.load(ckpt)
+    policy = Policy.from_state_dict(state["policy"])
+    recorded, attempts = record_from_policy(policy, episodes, seed, max_attempts)
+    epoch = state.get("progress", {}).get("epoch")
+    meta = source_metadata(
+        path if path.is_dir() else ckpt.parent,
+        str(ckpt),
+        state.get("config", {}).get("agent", {}).get("algo", "?"),
+        seed,
+        attempts=attempts,
+        epoch=epoch,
+    )
+    epochs = np.full(recorded.n_episodes, epoch if epoch is not None else -1, np.int64)
+    return replace(recorded, metadata=meta, epochs=epochs), attempts
 
 
 def record_from_policy(

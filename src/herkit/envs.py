@@ -6,20 +6,19 @@ import contextlib
 import difflib
 import io
 import os
-from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 
+from herkit.errors import HerkitError
+from herkit.spec import EnvSpec, RewardFn
+
 FETCH_IDS = ("FetchReach-v4", "FetchPush-v4", "FetchSlide-v4", "FetchPickAndPlace-v4")
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
 
-RewardFn = Callable[[np.ndarray, np.ndarray, Any], np.ndarray]
 
-
-class EnvError(ValueError):
+class EnvError(HerkitError, ValueError):
     """The env id is unknown or the env lacks the goal-env API (a user-facing error)."""
 
 
@@ -40,18 +39,6 @@ def register_envs() -> None:
 
     gym.register_envs(gymnasium_robotics)
     _registered = True
-
-
-@dataclass(frozen=True)
-class EnvSpec:
-    """What the learner and the buffer need to know of an env, without holding it."""
-
-    env_id: str
-    obs_dim: int
-    goal_dim: int
-    action_dim: int
-    max_action: float
-    horizon: int
 
 
 def make_env(env_id: str, render_mode: str | None = None, fast_obs: bool = False, **kwargs: Any) -> gym.Env[Any, Any]:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from herkit.envs import RewardFn
+from herkit.spec import RewardFn
 
 
 @dataclass(frozen=True)
@@ -60,7 +60,8 @@ def sample_transitions(
     """Sample ``batch_size`` transitions uniformly from the first ``n_episodes`` episodes.
 
     With probability ``replay_prob`` a transition's goal is replaced by an achieved
-    goal of the same episode chosen by ``strategy``; rewards are then recomputed
+    goal of the same episode chosen by ``strategy`` (``futureactual``: half of them by
+    a desired goal of a random stored transition instead); rewards are then recomputed
     with the env's vectorised reward from the *next* achieved goal.
     """
     if n_episodes <= 0:
@@ -72,8 +73,14 @@ def sample_transitions(
     goal = episodes["desired_goal"][ep, t]
     relabel = rng.random(batch_size) < replay_prob
     if strategy != "none" and relabel.any():
-        future = relabel_indices(t, horizon, strategy, rng)
+        future = relabel_indices(t, horizon, "future" if strategy == "futureactual" else strategy, rng)
         goal[relabel] = episodes["achieved_goal"][ep[relabel], future[relabel]]
+        if strategy == "futureactual":
+            # spitis/mrl's futureactual: half of the relabelled goals are goals the env actually set,
+            # the desired goal of a random stored transition (mostly of another episode).
+            actual = relabel & (rng.random(batch_size) < 0.5)
+            other_ep, other_t = rng.integers(0, n_episodes, size=batch_size), rng.integers(0, horizon, size=batch_size)
+            goal[actual] = episodes["desired_goal"][other_ep[actual], other_t[actual]]
     else:
         relabel[:] = False
     achieved_next = episodes["achieved_goal"][ep, t + 1]

@@ -13,6 +13,7 @@ optimiser step, which gives the same step for any split of the workers.
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
@@ -21,10 +22,10 @@ from typing import Any
 import torch
 from torch import nn
 
-from herkit import losses, mlp
-from herkit.config import AgentConfig, DemoConfig
-from herkit.envs import EnvSpec
+from herkit import losses
+from herkit.config import AUTO, AgentConfig, DemoConfig
 from herkit.networks import Actor, Critics
+from herkit.spec import EnvSpec
 
 
 @contextmanager
@@ -64,8 +65,8 @@ class Learner:
     ) -> None:
         """``workers``: how many of the paper's workers each batch holds the rows of (its per-worker
         sums, the BC loss, are averaged over them)."""
-        assert config.gamma is not None and config.n_critics is not None, "resolve the config first"
-        assert config.target_noise is not None and config.policy_delay is not None
+        if any(getattr(config, f.name) is AUTO for f in dataclasses.fields(config)):
+            raise ValueError("the learner needs a resolved config (herkit.config.resolve)")
         self.config, self.spec, self.device = config, spec, device
         self.demos = demos
         self.workers = workers
@@ -89,11 +90,16 @@ class Learner:
         horizon_return = 1.0 / (1.0 - self.gamma)
         self.clip_range = (-horizon_return, 0.0) if config.clip_return else None
         self.updates = 0
-        bf16 = config.precision == "bf16"
-        # bf16 on the CPU: herkit.mlp's fused kernels cast inside; elsewhere autocast does.
-        self._fused = torch.bfloat16 if bf16 and config.fused_mlp and device.type == "cpu" and mlp.available() else None
-        self._autocast: Any = (
-            (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if bf16 and self._fused is None else nullcontext
+        bf16 = config.precision in ("bf16", "bf16-hidden")
+        self._autocast: Any = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if bf16 else nullcontext
+        if config.precision == "bf16-hidden":
+            for net in (self.actor, self.critic, self.actor_target, self.critic_target):
+                net.fp32_ends = True
+
+    def networks_parameters(self) -> list[nn.Parameter]:
+        """Every network's parameters, online and target, in a fixed order (broadcast at the start of a run)."""
+        return [*self.actor.parameters(), *self.critic.parameters(), *self.actor_target.parameters()] + list(
+            self.critic_target.parameters()
         )
 
     def update(self, batch: TensorBatch) -> dict[str, torch.Tensor]:
@@ -105,25 +111,25 @@ class Learner:
         cfg = self.config
         with torch.no_grad(), self._autocast():
             next_action = losses.smoothed_target_action(
-                self.actor_target(batch.next_inputs, self._fused),
-                cfg.target_noise or 0.0,
+                self.actor_target(batch.next_inputs),
+                cfg.target_noise,
                 cfg.target_noise_clip,
                 self.spec.max_action,
                 self.generator,
             )
-            next_q = self.critic_target(batch.next_inputs, next_action, fused=self._fused).float()
+            next_q = self.critic_target(batch.next_inputs, next_action).float()
         target = losses.critic_target(batch.reward, next_q, self.gamma, self.clip_range)
         with self._autocast():
-            q = self.critic(batch.inputs, batch.action, fused=self._fused).float()
+            q = self.critic(batch.inputs, batch.action).float()
         critic_loss = losses.critic_loss(q, target)
         self._step(self.critic_opt, critic_loss, self.critic)
         metrics = {"loss/critic": critic_loss.detach(), "q/mean": q.detach()[0].mean()}
         self.updates += 1
-        if self.updates % (cfg.policy_delay or 1) == 0:
+        if self.updates % cfg.policy_delay == 0:
             # Only Q1, and no gradients for the critic's weights: the actor step needs neither.
             with self._autocast(), frozen(self.critic):
-                action = self.actor(batch.inputs, self._fused)
-                q_pi = self.critic.q1(batch.inputs, action, self._fused).float()
+                action = self.actor(batch.inputs)
+                q_pi = self.critic.q1(batch.inputs, action).float()
             actor_loss = losses.actor_loss(q_pi, action.float(), self.spec.max_action, cfg.action_l2)
             if batch.is_demo is not None and self.demos is not None:
                 actor_loss, demo_metrics = self._with_bc(actor_loss, batch, action.float(), q_pi)
@@ -150,10 +156,10 @@ class Learner:
         mask = None
         if self.demos.q_filter:
             with torch.no_grad(), self._autocast():
-                q_demo = self.critic.q1(batch.inputs[demo], batch.action[demo], self._fused).float()
+                q_demo = self.critic.q1(batch.inputs[demo], batch.action[demo]).float()
             mask = losses.q_filter_mask(q_demo, q_pi.detach()[demo])
         bc = losses.bc_loss(action[demo], batch.action[demo], mask) / self.workers
-        total = (self.demos.rl_weight or 0.0) * rl_loss + (self.demos.bc_weight or 0.0) * bc
+        total = self.demos.rl_weight * rl_loss + self.demos.bc_weight * bc
         passed = mask.float().mean() if mask is not None else torch.ones((), device=bc.device)
         return total, {"demo/bc_loss": bc.detach(), "demo/q_filter_pass": passed}
 

@@ -4,9 +4,10 @@ Weights use Xavier-uniform init and zero biases, as Baselines' HER did. The
 twin critics are one module with stacked weights, so both run as one batched
 matmul per layer (``torch.baddbmm``) instead of two networks.
 
-``forward(..., fused=dtype)`` runs the same network through :mod:`herkit.mlp` (the
-learner's CPU path: oneDNN fused linear+ReLU, matmuls in ``dtype``); ``fused=None`` is
-plain PyTorch (the policy, CUDA, autocast).
+Under bf16 autocast every layer computes in bf16; with ``fp32_ends`` set (the learner's
+``precision = "bf16-hidden"``) the first and the last layer compute in fp32, so the normalised
+inputs and the outputs (Q ~ -5 would be rounded to steps of ~0.03 in bf16) keep full precision
+and only the hidden-to-hidden matmuls, most of the work, run in bf16.
 """
 
 from __future__ import annotations
@@ -16,7 +17,10 @@ import math
 import torch
 from torch import nn
 
-from herkit import mlp
+
+def _fp32(x: torch.Tensor) -> tuple[torch.Tensor, torch.autocast]:
+    """``x`` in fp32 and a context that computes in fp32 inside an autocast region."""
+    return x.float(), torch.autocast(x.device.type, enabled=False)
 
 
 class Actor(nn.Module):
@@ -32,18 +36,24 @@ class Actor(nn.Module):
         layers.append(nn.Linear(width, action_dim))
         self.net = nn.Sequential(*layers)
         self.max_action = max_action
+        self.fp32_ends = False
         for m in self.net:
             if isinstance(m, nn.Linear):
                 nn.init.xavier_uniform_(m.weight)
                 nn.init.zeros_(m.bias)
 
-    def forward(self, inputs: torch.Tensor, fused: torch.dtype | None = None) -> torch.Tensor:
-        if fused is None:
+    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+        if not (self.fp32_ends and torch.is_autocast_enabled(inputs.device.type)):
             return self.max_action * torch.tanh(self.net(inputs))
-        linears = [m for m in self.net if isinstance(m, nn.Linear)]
-        weights = [m.weight.t().unsqueeze(0) for m in linears]  # (1, in, out) views
-        biases = [m.bias.view(1, 1, -1) for m in linears]
-        return self.max_action * torch.tanh(mlp.ensemble_mlp(inputs, weights, biases, fused)[0])
+        first, *middle, last = self.net
+        x, fp32 = _fp32(inputs)
+        with fp32:
+            x = first(x)
+        for m in middle:  # ReLU, then the hidden-to-hidden layers in bf16
+            x = m(x)
+        x, fp32 = _fp32(x)
+        with fp32:
+            return self.max_action * torch.tanh(last(x))
 
 
 class EnsembleLinear(nn.Module):
@@ -67,30 +77,29 @@ class Critics(nn.Module):
     ) -> None:
         super().__init__()
         self.n, self.max_action = n, max_action
+        self.fp32_ends = False
         widths = [in_dim + action_dim] + [hidden_size] * hidden_layers
         self.hidden = nn.ModuleList(EnsembleLinear(n, a, b) for a, b in zip(widths[:-1], widths[1:], strict=True))
         self.head = EnsembleLinear(n, hidden_size, 1)
 
-    def forward(
-        self,
-        inputs: torch.Tensor,
-        action: torch.Tensor,
-        members: slice = slice(None),
-        fused: torch.dtype | None = None,
-    ) -> torch.Tensor:
+    def forward(self, inputs: torch.Tensor, action: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
         x = torch.cat([inputs, action / self.max_action], dim=-1)
-        if fused is not None:
-            layers = [*self.hidden, self.head]
-            full = members == slice(None)  # slicing anyway would add an autograd node per parameter
-            weights = [m.weight if full else m.weight[members] for m in layers]
-            biases = [m.bias if full else m.bias[members] for m in layers]
-            return mlp.ensemble_mlp(x, weights, biases, fused).squeeze(-1)
         n = len(range(self.n)[members])
         x = x.unsqueeze(0).expand(n, *x.shape)
-        for layer in self.hidden:
+        if not (self.fp32_ends and torch.is_autocast_enabled(x.device.type)):
+            for layer in self.hidden:
+                x = torch.relu(layer(x, members))
+            return self.head(x, members).squeeze(-1)
+        first, *middle = self.hidden
+        x, fp32 = _fp32(x)
+        with fp32:
+            x = torch.relu(first(x, members))
+        for layer in middle:
             x = torch.relu(layer(x, members))
-        return self.head(x, members).squeeze(-1)
+        x, fp32 = _fp32(x)
+        with fp32:
+            return self.head(x, members).squeeze(-1)
 
-    def q1(self, inputs: torch.Tensor, action: torch.Tensor, fused: torch.dtype | None = None) -> torch.Tensor:
+    def q1(self, inputs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The first critic only, shape (batch,): what the actor maximises (as in TD3)."""
-        return self(inputs, action, slice(0, 1), fused)[0]
+        return self(inputs, action, slice(0, 1))[0]

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from herkit.errors import HerkitError
 from herkit.policy import Policy
 
 BACKEND_PACKAGES = {
@@ -26,7 +27,7 @@ BACKEND_PACKAGES = {
 FETCH_CAMERA = {"distance": 1.4, "azimuth": 135.0, "elevation": -45.0, "lookat": np.array([1.3, 0.75, 0.45])}
 
 
-class RenderError(RuntimeError):
+class RenderError(HerkitError, RuntimeError):
     """Rendering is not possible here (missing backend) or the output is unsupported (user-facing)."""
 
 

@@ -10,8 +10,8 @@ from collections.abc import Mapping
 
 import numpy as np
 
-from herkit.envs import EnvSpec, RewardFn
 from herkit.her import Transitions, sample_transitions
+from herkit.spec import EnvSpec, RewardFn
 
 EPISODE_KEYS = ("obs", "achieved_goal", "desired_goal", "action")
 

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from herkit.errors import HerkitError
 from herkit.logger import read_progress
 
 # Two-sided 95% Student t quantiles by degrees of freedom (1..30); beyond, the normal 1.96.
@@ -53,7 +54,7 @@ _T95 = [
 ]
 
 
-class ResultsError(ValueError):
+class ResultsError(HerkitError, ValueError):
     """No runs found, mixed envs without faceting, an unknown metric (user-facing)."""
 
 
@@ -75,7 +76,8 @@ def variant_of(meta: dict[str, Any]) -> str:
         return str(meta["variant"])
     config = meta.get("config", {})
     name = f"{config.get('agent', {}).get('algo', '?').upper()}+HER"
-    name += "+demos" if config.get("demos", {}).get("demos") else ""
+    demos = config.get("demos", {})
+    name += "+demos" if demos.get("dataset") or demos.get("demos") else ""  # "demos": the key before it was renamed
     workers = int(config.get("train", {}).get("workers", 1))
     return name + (f" ({workers} workers)" if workers > 1 else " (1 worker)")
 

@@ -17,6 +17,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from herkit.envs import EnvSpec, make_env
+from herkit.errors import FaultError
 from herkit.timing import Timers
 
 Seeds = Sequence[int] | np.ndarray
@@ -24,7 +25,7 @@ StepResult = tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]
 ActFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
-class WorkerError(RuntimeError):
+class WorkerError(FaultError):
     """A rollout worker process died or raised."""
 
 
@@ -230,6 +231,20 @@ class EnvPool:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def default_rollout_processes(setting: int | None, workers: int, overlap: bool, cores: int) -> int:
+    """How many processes step the rollout envs: ``setting`` if given; with overlap (which needs
+    them) one per worker up to the cores the learner leaves free; else one per worker when there
+    are several and the cores outnumber them, else 0 (the learner's own).
+    Where cores are scarce the pipe round trips cost more than stepping in parallel gains
+    (docs/performance.md). Without overlap the episodes are the same either way.
+    """
+    if setting is not None:
+        return setting
+    if overlap:  # the learner keeps a core; the workers share the others
+        return min(workers, max(1, cores - 1))
+    return workers if 1 < workers < cores else 0
 
 
 @dataclass(frozen=True)

@@ -33,13 +33,15 @@ from pathlib import Path
 from typing import Any
 
 from herkit.config import ConfigError, flatten, make_config
+from herkit.errors import HerkitError
 from herkit.logger import read_progress
-from herkit.train import available_cores
+from herkit.machine import available_cores
+from herkit.rundir import RunDir
 
 RUN_INFO = "sweep_run.json"
 
 
-class SweepError(ValueError):
+class SweepError(HerkitError, ValueError):
     """A spec mistake: unknown env or setting, a missing or cyclic demo dependency (user-facing)."""
 
 
@@ -175,7 +177,7 @@ def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Call
                     run.settings["record_demos"] = True
                 if name in teachers:
                     run.teacher = runs[(env, teachers[name], int(seed))]
-                    run.settings["demos"] = str(run.teacher.out / "demos")
+                    run.settings["dataset"] = str(RunDir(run.teacher.out).demos)
                 runs[(env, name, int(seed))] = run
     return Sweep(list(runs.values()), out, jobs or int(head.get("jobs", available_cores())), path, log)
 
@@ -183,7 +185,7 @@ def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Call
 def _command(run: SweepRun, threads: int) -> list[str]:
     base = [sys.executable, "-m", "herkit", "train"]
     threads = max(1, threads // int(run.settings.get("processes") or 1))  # --threads is per process
-    if (run.out / "checkpoints" / "latest.pt").exists():
+    if RunDir(run.out).has_checkpoint():
         run.resumed = True
         return [
             *base,
@@ -291,7 +293,7 @@ def _schedule(sweep: Sweep, threads: int, poll_s: float) -> None:
                 r.state, r.message = "skipped", f"its demonstrator {r.teacher.name} {r.teacher.state}"
                 sweep.log(f"{r.name}: skipped ({r.message})")
             elif r.state == "queued" and r.teacher is not None and r.teacher.state == "done":
-                if not (r.teacher.out / "demos").exists():
+                if not RunDir(r.teacher.out).demos.exists():
                     r.state = "skipped"
                     r.message = f"its demonstrator {r.teacher.name} recorded no successful test episodes"
                     sweep.log(f"{r.name}: skipped ({r.message})")

@@ -1,0 +1,155 @@
+"""Does a change alter any number? Train the same small runs with a reference commit and with this
+tree, and compare them bit for bit: every progress.csv value but the timings, and every tensor, array
+and random-stream state of each checkpoint (latest.pt, best.pt, the replay buffer snapshot).
+
+    .venv/bin/python scripts/bitwise_check.py                 # against HEAD (uncommitted changes vs HEAD)
+    .venv/bin/python scripts/bitwise_check.py --ref 1a2b3c4   # against any commit
+
+Scenarios: FetchReach TD3 and DDPG (fixed seed), a 2-epoch TD3 run with demos recorded by a
+teacher run, and a --processes 2 run. The reference runs from a temporary git worktree of REF,
+this tree from a copy of its src/, both imported through PYTHONPATH with this venv's Python.
+The configs themselves are not compared (a refactor may rename settings), the numbers are.
+Prints one line per scenario and exits 1 on any difference. Refactors that promise to change
+no numbers are checked with it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = [
+    "--env", "FetchReach-v4", "--cycles", "3", "--batches-per-cycle", "10", "--test-rollouts", "3",
+    "--hidden-size", "64", "--buffer-size", "20000", "--device", "cpu", "--seed", "3",
+]  # fmt: skip
+SCENARIOS: dict[str, list[str]] = {
+    "reach-td3": [*SMALL, "--algo", "td3", "--epochs", "3", "--threads", "2"],
+    "reach-ddpg": [*SMALL, "--algo", "ddpg", "--epochs", "3", "--threads", "2"],
+    "teacher": [
+        *SMALL,
+        "--algo",
+        "td3",
+        "--epochs",
+        "3",
+        "--threads",
+        "2",
+        "--record-demos",
+        "--workers",
+        "2",
+        "--cycles",
+        "10",
+        "--batches-per-cycle",
+        "40",
+    ],
+    "demos": [*SMALL, "--algo", "td3", "--epochs", "2", "--threads", "2", "--workers", "2", "--demo-batch", "32"],
+    "processes-2": [*SMALL, "--algo", "td3", "--epochs", "2", "--workers", "2", "--processes", "2"],
+}
+TIMING = ("wall_s", "epoch_s", "time/")
+
+
+def run_all(src: Path, out: Path) -> None:
+    env = {**os.environ, "PYTHONPATH": str(src), "PYTHONHASHSEED": "0"}
+    where = subprocess.run([sys.executable, "-c", "import herkit; print(herkit.__file__)"], env=env, cwd=out,
+                           capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
+    if not Path(where).is_relative_to(src):
+        raise SystemExit(f"PYTHONPATH={src} imports herkit from {where}; cannot compare")
+    for name, argv in SCENARIOS.items():
+        extra = ["--demos", str(out / "teacher" / "demos")] if name == "demos" else []
+        cmd = [sys.executable, "-m", "herkit", "train", *argv, *extra, "--out", str(out / name)]
+        proc = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=out)
+        if proc.returncode != 0:
+            raise SystemExit(f"{name} failed under {src}:\n{proc.stderr[-2000:]}")
+
+
+def progress(run: Path) -> list[dict[str, str]]:
+    with open(run / "progress.csv") as f:
+        return [{k: v for k, v in r.items() if not k.startswith(TIMING)} for r in csv.DictReader(f)]
+
+
+def differences(a: Any, b: Any, where: str = "") -> list[str]:
+    """Paths at which two nested checkpoint structures differ (tensors and arrays bit for bit)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        if set(a) != set(b):
+            return [f"{where}: keys {sorted(set(a) ^ set(b))}"]
+        return [d for k in a for d in differences(a[k], b[k], f"{where}/{k}")]
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        if len(a) != len(b):
+            return [f"{where}: length {len(a)} != {len(b)}"]
+        return [d for i, (x, y) in enumerate(zip(a, b)) for d in differences(x, y, f"{where}[{i}]")]
+    if isinstance(a, torch.Tensor) and isinstance(b, torch.Tensor):
+        return [] if a.dtype == b.dtype and a.shape == b.shape and torch.equal(a, b) else [where]
+    if isinstance(a, np.ndarray) and isinstance(b, np.ndarray):
+        return [] if a.dtype == b.dtype and np.array_equal(a, b) else [where]
+    return [] if a == b else [f"{where}: {a!r} != {b!r}"]
+
+
+def checkpoint_state(path: Path) -> dict[str, Any]:
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    # Wall-clock time and where the run was written legitimately differ.
+    state["progress"]["wall_s"] = 0.0
+    state["progress"]["rows"] = [
+        {k: v for k, v in r.items() if not k.startswith(TIMING)} for r in state["progress"]["rows"]
+    ]
+    # The config's layout may change (that is what refactors do); the numbers it produced may not.
+    del state["config"]
+    return state
+
+
+def compare(ref: Path, new: Path) -> list[str]:
+    problems = []
+    if progress(ref) != progress(new):
+        problems.append("progress.csv")
+    for ckpt in sorted((ref / "checkpoints").rglob("*.pt")):
+        other = new / ckpt.relative_to(ref)
+        if not other.exists():
+            problems.append(f"{other.name} missing")
+            continue
+        problems += [
+            f"{ckpt.relative_to(ref)}{d}" for d in differences(checkpoint_state(ckpt), checkpoint_state(other))
+        ]
+    for npz in sorted((ref / "checkpoints").rglob("buffer-*.npz")):
+        with np.load(npz) as a, np.load(new / npz.relative_to(ref)) as b:
+            problems += [f"{npz.name}/{k}" for k in a.files if not np.array_equal(a[k], b[k])]
+    return problems
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--ref", default="HEAD", help="the commit to compare against (default HEAD)")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="herkit-bitwise-") as tmp:
+        tmp_path = Path(tmp)
+        worktree = tmp_path / "ref-tree"
+        subprocess.run(["git", "worktree", "add", "--detach", str(worktree), args.ref], cwd=ROOT, check=True,
+                       capture_output=True)  # fmt: skip
+        try:
+            snapshot = tmp_path / "new-src"  # a copy: edits made while this runs do not leak in
+            shutil.copytree(ROOT / "src", snapshot, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+            for label, src in (("ref", worktree / "src"), ("new", snapshot)):
+                (tmp_path / label).mkdir()
+                run_all(src, tmp_path / label)
+            bad = 0
+            for name in SCENARIOS:
+                problems = compare(tmp_path / "ref" / name, tmp_path / "new" / name)
+                status = "bitwise equal" if not problems else f"DIFFERENT: {', '.join(problems[:8])}"
+                print(f"{name:<12} {len(progress(tmp_path / 'new' / name))} epochs  {status}")
+                bad += bool(problems)
+        finally:
+            subprocess.run(["git", "worktree", "remove", "--force", str(worktree)], cwd=ROOT, capture_output=True)
+    print("all scenarios bitwise equal" if not bad else f"{bad} scenario(s) differ")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,105 @@
+"""Can the fast unit tier catch a wrong learner? Apply one deliberate mistake at a time to a copy
+of src/herkit and run ``pytest -m unit`` against it; every mutant must make at least one test fail.
+
+    .venv/bin/python scripts/mutants.py            # all mutants, one line each, exit 1 if any survives
+    .venv/bin/python scripts/mutants.py 3 11       # only these
+
+The mutants are the classic wiring mistakes of DDPG / TD3 + HER with demos (the semantics issue's list).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# (what is wrong, file under src/herkit, the right text, the wrong text)
+MUTANTS: list[tuple[str, str, str, str]] = [
+    ("critic targets from the online actor", "learner.py",
+     "self.actor_target(batch.next_inputs)", "self.actor(batch.next_inputs)"),
+    ("critic targets from the online critics", "learner.py",
+     "self.critic_target(batch.next_inputs, next_action)", "self.critic(batch.next_inputs, next_action)"),
+    ("TD3 target from Q1 alone, not the min of the twins", "losses.py",
+     "gamma * next_q.min(dim=0).values", "gamma * next_q[0]"),
+    ("target-policy smoothing noise dropped", "learner.py",
+     "                cfg.target_noise,\n", "                0.0,\n"),
+    ("actor loss through min(Q1, Q2) instead of Q1", "learner.py",
+     "q_pi = self.critic.q1(batch.inputs, action).float()",
+     "q_pi = self.critic(batch.inputs, action).min(dim=0).values.float()"),
+    ("actor loss through Q2 instead of Q1", "learner.py",
+     "q_pi = self.critic.q1(batch.inputs, action).float()", "q_pi = self.critic(batch.inputs, action)[-1].float()"),
+    ("raw goals not clipped before normalising", "normalizer.py",
+     "g = self.goal.normalize(np.clip(goal, -self.clip_obs, self.clip_obs))", "g = self.goal.normalize(goal)"),
+    ("raw goals not clipped in the normaliser's statistics", "normalizer.py",
+     "self.goal.update(np.clip(goal, -self.clip_obs, self.clip_obs), reduce)", "self.goal.update(goal, reduce)"),
+    ("raw observations not clipped before normalising", "normalizer.py",
+     "o = self.obs.normalize(np.clip(obs, -self.clip_obs, self.clip_obs))", "o = self.obs.normalize(obs)"),
+    ("skewed 'future' index t + 1 + floor(sqrt(U) (T - t))", "her.py",
+     "t + 1 + np.floor(rng.random(t.shape) * (horizon - t))",
+     "t + 1 + np.floor(np.sqrt(rng.random(t.shape)) * (horizon - t))"),
+    ("off-by-one 'future' index that can pick the current step", "her.py",
+     "t + 1 + np.floor(rng.random(t.shape) * (horizon - t))", "t + np.floor(rng.random(t.shape) * (horizon - t + 1))"),
+    ("rewards from the current achieved goal, not the next one", "her.py",
+     'achieved_next = episodes["achieved_goal"][ep, t + 1]', 'achieved_next = episodes["achieved_goal"][ep, t]'),
+    ("critic targets not clipped to [-1/(1-gamma), 0]", "learner.py",
+     "self.clip_range = (-horizon_return, 0.0) if config.clip_return else None", "self.clip_range = None"),
+    ("the Q-filter mask ignored", "learner.py",
+     "mask = losses.q_filter_mask(q_demo, q_pi.detach()[demo])", "mask = None"),
+    ("BC as a mean over the passing demo rows instead of a sum", "losses.py",
+     "    return per_row.sum()\n",
+     "    return per_row.sum() / (mask.sum().clamp(min=1) if mask is not None else per_row.numel())\n"),
+    ("BC summed over all demo rows, not per worker (the old --workers bug)", "learner.py",
+     "mask) / self.workers", "mask)"),
+    ("normaliser statistics from the original goals, not the HER-relabelled ones", "batches.py",
+     "h.replay_strategy, h.replay_prob, self.reward_fn, self.rng\n        )",
+     "h.replay_strategy, 0.0, self.reward_fn, self.rng\n        )"),
+    ("Polyak averaging the wrong way round", "learner.py",
+     "torch._foreach_lerp_(t_params, o_params, 1.0 - self.config.polyak)",
+     "torch._foreach_lerp_(t_params, o_params, self.config.polyak)"),
+    ("the random-action probability ignored in exploration", "rollout.py",
+     "take_random = np.less(rng.random(action.shape[0]), self.random_eps)",
+     "take_random = np.zeros(action.shape[0], bool)"),
+]  # fmt: skip
+
+
+def run_mutant(index: int, tmp: Path) -> tuple[bool, str, float]:
+    """(caught, first failing test, seconds) for mutant ``index``."""
+    what, name, right, wrong = MUTANTS[index]
+    src = tmp / f"m{index}" / "src"
+    shutil.copytree(ROOT / "src", src, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
+    path = src / "herkit" / name
+    text = path.read_text()
+    if text.count(right) != 1:
+        raise SystemExit(f"mutant {index} ({what}): the right text occurs {text.count(right)} times in {name}")
+    path.write_text(text.replace(right, wrong))
+    env = {**os.environ, "PYTHONPATH": str(src), "PYTHONDONTWRITEBYTECODE": "1"}
+    start = time.perf_counter()
+    proc = subprocess.run(
+        [sys.executable, "-m", "pytest", "-m", "unit", "-x", "-q", "-p", "no:cacheprovider", "tests"],
+        cwd=ROOT, env=env, capture_output=True, text=True,
+    )  # fmt: skip
+    failed = next((line.split()[1] for line in proc.stdout.splitlines() if line.startswith("FAILED")), "")
+    return proc.returncode != 0, failed, time.perf_counter() - start
+
+
+def main() -> int:
+    chosen = [int(a) for a in sys.argv[1:]] or list(range(len(MUTANTS)))
+    survivors = 0
+    with tempfile.TemporaryDirectory(prefix="herkit-mutants-") as tmp:
+        for i in chosen:
+            caught, failed, seconds = run_mutant(i, Path(tmp))
+            survivors += not caught
+            verdict = f"caught by {failed}" if caught else "SURVIVED: no unit test failed"
+            print(f"{i:>2} {MUTANTS[i][0]:<75} {verdict} ({seconds:.0f} s)", flush=True)
+    print(f"{len(chosen) - survivors} of {len(chosen)} mutants caught by the unit tier")
+    return 1 if survivors else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,89 @@
+"""Learner batches: replay rows and demo rows, HER-relabelled, normalised, as tensors; and the
+normaliser updates from HER-sampled transitions of the episodes as they arrive (Baselines: the
+goal statistics include relabelled goals).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+import numpy as np
+import torch
+
+from herkit.config import HerConfig
+from herkit.her import Transitions, concat_transitions, sample_transitions
+from herkit.learner import TensorBatch
+from herkit.normalizer import InputNormalizer, Reduce
+from herkit.replay import ReplayBuffer
+from herkit.spec import RewardFn
+
+
+class BatchSampler:
+    """Draws every learner batch of one process: ``rows`` rows, the last ``demo_rows`` from the demos.
+
+    All sampling draws from ``rng`` (the run's "sample" stream), in a fixed order, so a run is
+    reproducible from its seed and resumes exactly.
+    """
+
+    def __init__(
+        self,
+        buffer: ReplayBuffer,
+        normalizer: InputNormalizer,
+        her: HerConfig,
+        reward_fn: RewardFn,
+        rng: np.random.Generator,
+        device: torch.device,
+        rows: int,
+        demo_buffer: ReplayBuffer | None = None,
+        demo_rows: int = 0,
+        demo_her: bool = True,
+        reduce: Reduce | None = None,
+    ) -> None:
+        """``reduce`` adds normaliser statistics over processes (distributed.all_sum), as Baselines' MPI did."""
+        self.buffer, self.normalizer, self.her, self.reward_fn = buffer, normalizer, her, reward_fn
+        self.rng, self.device, self.rows = rng, device, rows
+        self.demo_buffer, self.demo_rows = demo_buffer, demo_rows if demo_buffer is not None else 0
+        self.demo_prob = her.replay_prob if demo_her else 0.0
+        self.reduce = reduce
+
+    def store(self, episodes: Mapping[str, np.ndarray]) -> None:
+        """Add new episodes to the replay buffer and the normaliser."""
+        self.buffer.store(episodes, self.rng)
+        self.update_normalizer(episodes)
+
+    def update_normalizer(self, episodes: Mapping[str, np.ndarray]) -> None:
+        """Normaliser statistics from ``T`` HER-sampled transitions per episode of ``episodes``."""
+        n = episodes["action"].shape[0]
+        h = self.her
+        tr = sample_transitions(
+            episodes, n, n * episodes["action"].shape[1], h.replay_strategy, h.replay_prob, self.reward_fn, self.rng
+        )
+        self.normalizer.update(tr.obs, tr.goal, self.reduce)
+
+    def sample(self) -> tuple[Transitions, np.ndarray | None]:
+        """Replay rows, then the demo rows, and the ``is_demo`` mask (None without demos)."""
+        h, n_demo = self.her, self.demo_rows
+        replay = self.buffer.sample(self.rows - n_demo, h.replay_strategy, h.replay_prob, self.reward_fn, self.rng)
+        if self.demo_buffer is None:
+            return replay, None
+        demo = self.demo_buffer.sample(n_demo, h.replay_strategy, self.demo_prob, self.reward_fn, self.rng)
+        is_demo = np.zeros(self.rows, bool)
+        is_demo[self.rows - n_demo :] = True
+        return concat_transitions([replay, demo]), is_demo
+
+    def tensors(self, tr: Transitions, is_demo: np.ndarray | None = None) -> TensorBatch:
+        """Normalise (obs, goal) and (next obs, goal) and move the batch to the learner's device."""
+
+        def put(x: np.ndarray) -> torch.Tensor:
+            return torch.from_numpy(np.ascontiguousarray(x, np.float32)).to(self.device, non_blocking=True)
+
+        return TensorBatch(
+            inputs=put(self.normalizer(tr.obs, tr.goal)),
+            next_inputs=put(self.normalizer(tr.next_obs, tr.goal)),
+            action=put(tr.action),
+            reward=put(tr.reward),
+            is_demo=torch.from_numpy(is_demo).to(self.device) if is_demo is not None else None,
+        )
+
+    def next_batch(self) -> TensorBatch:
+        return self.tensors(*self.sample())

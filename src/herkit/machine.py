@@ -1,0 +1,27 @@
+"""Facts of the machine a run is on: the cores this process may use, the learner's device."""
+
+from __future__ import annotations
+
+import os
+from typing import TYPE_CHECKING
+
+from herkit.config import ConfigError
+
+if TYPE_CHECKING:
+    import torch
+
+
+def available_cores() -> int:
+    """CPU cores this process may run on (its affinity mask, not the machine's count)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def resolve_device(name: str) -> torch.device:
+    """``auto`` is CUDA where torch sees a GPU, else the CPU; ``cuda`` without one is a ConfigError."""
+    import torch
+
+    if name == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        raise ConfigError("--device cuda, but torch sees no CUDA device (is this the CPU build of torch?)")
+    return torch.device(name)

@@ -1,0 +1,108 @@
+"""A training run's checkpoint files: writing them at cycle and epoch boundaries, finding the one to resume.
+
+Each rank writes ``latest.pt`` (the whole training state) with a snapshot of its replay buffer
+(``buffer-eEPOCH-cCYCLE.npz``, named by position, the previous one kept so that ``latest.prev.pt``
+stays resumable); rank 0 also writes ``best.pt`` (no buffer) at each new best test success.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from herkit import checkpoint, distributed
+from herkit.checkpoint import CheckpointError
+from herkit.config import Config, from_dict
+from herkit.distributed import SINGLE, World
+from herkit.errors import TrainingError
+from herkit.replay import ReplayBuffer
+from herkit.rundir import RunDir
+
+
+class Checkpoints:
+    """One rank's checkpoint files of a run."""
+
+    def __init__(self, run: RunDir, world: World, save_buffer: bool) -> None:
+        self.dir = run.checkpoints(world.rank)
+        self.main, self.save_buffer = world.main, save_buffer
+        self.buffer_file: str | None = None  # the snapshot that latest.pt names
+
+    def save(self, state: dict[str, Any], buffer: ReplayBuffer, position: tuple[int, int], best: bool) -> None:
+        """latest.pt with a buffer snapshot and, if ``best`` (rank 0), best.pt. A failed write
+        (a full disk, say) raises TrainingError and leaves the previous files intact."""
+        try:
+            self._save(state, buffer, position, best)
+        except OSError as exc:
+            raise TrainingError(
+                f"cannot write a checkpoint in {self.dir}: {exc.strerror or exc}; the previous checkpoint is intact"
+            ) from None
+
+    def _save(self, state: dict[str, Any], buffer: ReplayBuffer, position: tuple[int, int], best: bool) -> None:
+        sha, previous = None, None
+        if self.save_buffer:
+            name = f"buffer-e{position[0]:04d}-c{position[1]:03d}.npz"
+            sha = checkpoint.save_arrays(self.dir / name, buffer.state_arrays())
+            previous, self.buffer_file = self.buffer_file, name
+        else:
+            self.buffer_file = None
+        snapshot = {"file": self.buffer_file if sha else None, "sha256": sha, "episodes": len(buffer)}
+        checkpoint.save(self.dir / "latest.pt", {**state, "buffer": snapshot})
+        if best and self.main:  # the policy and state at the best test success; no buffer snapshot
+            checkpoint.save(self.dir / "best.pt", {**state, "buffer": {**snapshot, "file": None, "sha256": None}})
+        for path in self.dir.glob("buffer-*.npz"):
+            if path.name not in {self.buffer_file, previous}:
+                path.unlink(missing_ok=True)
+
+    def load_buffer(self, state: dict[str, Any], buffer: ReplayBuffer) -> bool:
+        """Fill ``buffer`` from the snapshot ``state`` names; False if it was saved without one."""
+        info = state["buffer"]
+        if not info["file"]:
+            return False
+        buffer.load_state_arrays(checkpoint.load_arrays(self.dir / info["file"], info["sha256"]))
+        self.buffer_file = info["file"]
+        return True
+
+
+def processes_of(run_dir: Path) -> int:
+    """How many processes trained ``run_dir`` (from rank 0's latest checkpoint)."""
+    if not run_dir.is_dir():
+        raise CheckpointError(f"no run directory at {run_dir}")
+    state = checkpoint.load(RunDir(run_dir).latest())
+    return int(state.get("world", {}).get("size", 1))
+
+
+def load_resume_state(run_dir: Path, world: World = SINGLE) -> tuple[Config, dict[str, Any]]:
+    """The config and state to resume ``run_dir`` from its latest good checkpoint.
+
+    Under torchrun the ranks must resume from the same cycle boundary. A kill while they were
+    writing can leave some a checkpoint ahead; those fall back to their previous one.
+    """
+    if not run_dir.is_dir():
+        raise CheckpointError(f"no run directory at {run_dir}")
+    run = RunDir(run_dir)
+    path = run.latest(world.rank)
+    if world.rank > 0 and not path.exists() and not path.with_name("latest.prev.pt").exists():
+        path = run.latest()  # no checkpoint of this rank: rank 0's says why
+    state = checkpoint.load(path)
+    trained_by = int(state.get("world", {}).get("size", 1))
+    if trained_by != world.size:  # every rank sees this before the first collective
+        raise CheckpointError(
+            f"{run_dir} was trained by {trained_by} process(es); resume it with as many "
+            f"(herkit train --resume starts them itself), not {world.size}"
+        )
+    if world.size == 1:
+        return from_dict(state["config"]), state
+
+    def position(s: dict[str, Any]) -> tuple[int, int]:
+        return int(s["progress"]["epoch"]), int(s["progress"]["cycle"])
+
+    common = min(distributed.gather_objects(position(state)))
+    previous = path.with_name("latest.prev.pt")
+    if position(state) != common and previous.exists():
+        state = checkpoint.load(previous)
+    positions = distributed.gather_objects(position(state))
+    if len(set(positions)) > 1:
+        raise CheckpointError(
+            f"the ranks' checkpoints in {run_dir} are at different points (epoch, cycle): {positions}"
+        )
+    return from_dict(state["config"]), state
