@@ -253,3 +253,23 @@ def test_stop_at_success_ends_the_run_and_resume_keeps_it_finished(tmp_path):
     more = run_herkit("train", "--resume", str(out), "--epochs", "2", "--stop-at-success", "none")
     assert more.returncode == 0, more.stderr
     assert len(rows(out)) == 2
+
+
+@pytest.mark.integration
+def test_export_writes_a_small_policy_file_that_loads_evaluates_and_acts_the_same(tmp_path):
+    import numpy as np
+    import torch
+
+    run = tmp_path / "run"
+    assert run_herkit("train", *QUICK, "--epochs", "1", "--out", str(run)).returncode == 0
+    for out in (tmp_path / "policy.pt", run / "checkpoints" / "exported.pt"):  # beside a manifest too
+        r = run_herkit("export", str(run), "-o", str(out))
+        assert r.returncode == 0, r.stderr
+        state = torch.load(out, weights_only=True)
+        assert set(state) >= {"policy", "env_id", "exported_from"} and "learner" not in state and "buffer" not in state
+        assert out.stat().st_size < 200_000  # QUICK's 32-unit nets
+        obs = {"observation": np.linspace(-1, 1, 10, dtype=np.float32), "desired_goal": np.full(3, 0.5, np.float32)}
+        np.testing.assert_array_equal(load_policy(out)(obs), load_policy(run)(obs))
+    ev = run_herkit("eval", str(tmp_path / "policy.pt"), "--episodes", "3", "--json")
+    assert ev.returncode == 0, ev.stderr
+    assert json.loads(ev.stdout)["episodes"] == 3 and json.loads(ev.stdout)["env_id"] == "FetchReach-v4"

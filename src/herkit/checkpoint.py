@@ -145,7 +145,6 @@ def load(path: Path) -> dict[str, Any]:
     """Load a checkpoint, verifying it against the manifest; fall back to NAME.prev.pt if it is bad."""
     path = Path(path)
     manifest = _read_manifest(path.parent)
-    known = {entry.get("sha256") for entry in manifest.values()}
     candidates = [path, path.with_name(_prev_name(path.name))]
     problems: list[str] = []
     for i, candidate in enumerate(candidates):
@@ -153,7 +152,8 @@ def load(path: Path) -> dict[str, Any]:
             if i == 0:
                 problems.append(f"{candidate.name} is missing")
             continue
-        if manifest and sha256_file(candidate) not in known:
+        recorded = manifest.get(candidate.name, {}).get("sha256")  # files herkit did not write here: none
+        if recorded is not None and sha256_file(candidate) != recorded:
             problems.append(f"{candidate.name} does not match its recorded checksum (cut-off write or corruption)")
             continue
         try:
