@@ -103,6 +103,21 @@ def checkpoint_state(path: Path) -> dict[str, Any]:
     ]
     # The config's layout may change (that is what refactors do); the numbers it produced may not.
     del state["config"]
+    # The buffer snapshot's checksum follows its file layout; its episodes are compared on their own.
+    state["buffer"].pop("sha256", None)
+    # Env spec fields added later with their default value are not a difference.
+    import dataclasses
+
+    from herkit.spec import EnvSpec
+
+    defaults = {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
+                for f in dataclasses.fields(EnvSpec) if f.default is not dataclasses.MISSING
+                or f.default_factory is not dataclasses.MISSING}  # fmt: skip
+    spec = state["policy"]["spec"]
+    for key, value in defaults.items():
+        same = list(spec.get(key, ())) == list(value) if isinstance(value, tuple) else spec.get(key) == value
+        if key in spec and same:
+            del spec[key]
     return state
 
 
@@ -119,9 +134,45 @@ def compare(ref: Path, new: Path) -> list[str]:
             f"{ckpt.relative_to(ref)}{d}" for d in differences(checkpoint_state(ckpt), checkpoint_state(other))
         ]
     for npz in sorted((ref / "checkpoints").rglob("buffer-*.npz")):
-        with np.load(npz) as a, np.load(new / npz.relative_to(ref)) as b:
-            problems += [f"{npz.name}/{k}" for k in a.files if not np.array_equal(a[k], b[k])]
+        other = new / npz.relative_to(ref)
+        if not other.exists():
+            problems.append(f"{other.name} missing")
+            continue
+        problems += [f"{npz.name}/{k}" for k in buffer_differences(npz, other, ref)]
     return problems
+
+
+def buffer_differences(a: Path, b: Path, run: Path) -> list[str]:
+    """Compare two replay snapshots by their episodes (each read by this tree's buffer, so a change
+    of the snapshot's layout is not a difference): every live episode's rows, length, terminal flag."""
+    import json
+
+    from herkit.replay import ReplayBuffer
+    from herkit.spec import EnvSpec
+
+    meta = json.loads((run / "config.json").read_text())
+    spec = EnvSpec(**{k: v for k, v in meta["env_spec"].items() if k in EnvSpec.__dataclass_fields__})
+    train = meta["config"]["train"]
+    size = int(train["buffer_size"]) * (int(train["workers"]) // int(train.get("processes", 1)))
+    views = []
+    for path in (a, b):
+        buf = ReplayBuffer(spec, size)
+        with np.load(path) as arrays:
+            buf.load_state_arrays({k: arrays[k] for k in arrays.files})
+        views.append(buf.episodes())
+    va, vb = views
+    if not (np.array_equal(va.lengths, vb.lengths) and np.array_equal(va.terminated, vb.terminated)):
+        return ["episodes"]
+    bad = []
+    for key in ("obs", "achieved_goal", "desired_goal", "action"):
+        rows_a = np.concatenate([getattr(va, key)[s : s + n + 1] for s, n in zip(va.starts, va.lengths)])
+        rows_b = np.concatenate([getattr(vb, key)[s : s + n + 1] for s, n in zip(vb.starts, vb.lengths)])
+        if key in ("desired_goal", "action"):  # T_i rows of each episode; the row after is unused
+            keep = np.concatenate([np.arange(n + 1) < n for n in va.lengths])
+            rows_a, rows_b = rows_a[keep], rows_b[keep]
+        if not np.array_equal(rows_a, rows_b):
+            bad.append(key)
+    return bad
 
 
 def main() -> int:

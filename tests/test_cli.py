@@ -36,7 +36,7 @@ def error_of(capsys, *argv):
         (["--batch-size", "0"], "batch_size must be > 0"),
         (["--epochs", "-3"], "epochs must be >= 0"),
         (["--replay-k", "-1"], "replay_k must be > 0"),
-        (["--algo", "sac"], "algo must be one of ddpg, td3"),
+        (["--algo", "ppo"], "algo must be one of ddpg, td3, sac, tqc"),
         (["--config", "missing.toml"], "config file not found"),
         (["--device", "cuda"], "no CUDA device"),
     ],
@@ -273,3 +273,16 @@ def test_export_writes_a_small_policy_file_that_loads_evaluates_and_acts_the_sam
     ev = run_herkit("eval", str(tmp_path / "policy.pt"), "--episodes", "3", "--json")
     assert ev.returncode == 0, ev.stderr
     assert json.loads(ev.stdout)["episodes"] == 3 and json.loads(ev.stdout)["env_id"] == "FetchReach-v4"
+
+
+@pytest.mark.integration
+@pytest.mark.parametrize("algo", ["sac", "tqc"])
+def test_soft_learners_resume_exactly_with_their_temperature(tmp_path, algo):
+    args = (*QUICK, "--algo", algo, "--seed", "2")
+    assert run_herkit("train", *args, "--epochs", "2", "--out", str(tmp_path / "ref")).returncode == 0
+    assert run_herkit("train", *args, "--epochs", "1", "--out", str(tmp_path / "run")).returncode == 0
+    r = run_herkit("train", "--resume", str(tmp_path / "run"), "--epochs", "2")
+    assert r.returncode == 0, r.stderr
+    reference, resumed = rows(tmp_path / "ref"), rows(tmp_path / "run")
+    assert resumed == reference and len(reference) == 2
+    assert float(reference[-1]["ent/alpha"]) != 1.0  # the temperature learned, and resumed where it was

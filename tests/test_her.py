@@ -3,13 +3,15 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from herkit.her import relabel_indices, sample_transitions
+from herkit.her import as_rows, relabel_indices, sample_transitions
 from tests.conftest import tagged_episodes, toy_reward
 
 
 def sample(episodes, strategy="future", prob=0.8, batch=4000, seed=0, n=None):
+    """Sample from the first ``n`` episodes of an episode-major batch."""
     n = episodes["action"].shape[0] if n is None else n
-    return sample_transitions(episodes, n, batch, strategy, prob, toy_reward, np.random.default_rng(seed))
+    rows = as_rows({k: v[:n] for k, v in episodes.items()})
+    return sample_transitions(rows, batch, strategy, prob, toy_reward, np.random.default_rng(seed))
 
 
 def test_future_goals_come_from_same_episode_after_t():

@@ -205,3 +205,27 @@ def test_bc_loss_is_the_per_worker_sum_of_passing_rows():
     assert metrics["demo/q_filter_pass"].item() == pytest.approx(passes.float().mean().item())
     assert abs(per_row.sum().item() / 2 - expected) > 1e-3  # unfiltered would differ
     assert abs(per_row[passes].mean().item() - expected) > 1e-3  # so would a mean over passing rows
+
+
+def test_terminal_transitions_are_not_bootstrapped_and_the_others_are():
+    ln = make("td3")
+    b = batch(seed=8)
+    move_targets(ln, b)
+    terminal = (torch.arange(64) % 3 == 0).float()  # every third transition ended its episode
+    b = TensorBatch(b.inputs, b.next_inputs, b.action, b.reward, terminal=terminal)
+    noise = smoothing_noise(ln, (64, 2))
+    bootstrapped = critic_targets(ln, b, noise)
+    y = torch.where(terminal > 0, b.reward.clamp(*CLIP), bootstrapped)  # terminal: the reward alone
+    assert not torch.allclose(y, bootstrapped)
+    expected = critic_loss(ln, b, y)
+    assert ln.update(b)["loss/critic"].item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_target_clip_follows_the_env_reward_range():
+    import dataclasses
+
+    positive = dataclasses.replace(SPEC, reward_range=(0.0, 1.0))  # PointMaze: 1 on success, else 0
+    cfg = resolve(make_config({"algo": "ddpg", "hidden_size": 16}), SPEC.horizon)
+    assert Learner(positive, cfg.agent, torch.device("cpu"), seed=0).clip_range == pytest.approx((0.0, 10.0))
+    assert make("ddpg").clip_range == pytest.approx((-10.0, 0.0))  # Fetch's {-1, 0}, gamma 0.9
+    assert make("ddpg", clip_return=False).clip_range is None

@@ -10,7 +10,7 @@ from tests.conftest import run_herkit
 pytestmark = pytest.mark.learning
 
 
-@pytest.mark.parametrize("algo", ["td3", "ddpg"])
+@pytest.mark.parametrize("algo", ["td3", "ddpg", "sac", "tqc"])
 def test_fetch_reach_learns_within_5_epochs(tmp_path, algo):
     run = tmp_path / algo
     r = run_herkit(
@@ -39,3 +39,22 @@ def test_fetch_reach_learns_within_5_epochs(tmp_path, algo):
     assert ev.returncode == 0, ev.stderr
     result = json.loads(ev.stdout)
     assert result["episodes"] == 50 and result["success_rate"] >= 0.9, result
+
+
+@pytest.mark.learning
+def test_an_env_that_ends_episodes_on_success_learns_through_the_cli(tmp_path):
+    """A user's own goal env (MODULE:ID) whose episodes end when the goal is reached."""
+    run = tmp_path / "point"
+    r = run_herkit(
+        "train", "--env", "tests.goal_envs:PointGoalEndsOnSuccess-v0", "--workers", "1", "--epochs", "12",
+        "--cycles", "10", "--hidden-size", "64", "--test-rollouts", "20", "--seed", "0", "--out", str(run),
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    with open(run / "progress.csv") as f:
+        rows = list(csv.DictReader(f))
+    success = [float(row["test/success_rate"]) for row in rows]
+    steps = [int(row["env_steps"]) for row in rows]
+    assert max(success) >= 0.9, success
+    per_epoch = [b - a for a, b in zip([0, *steps], steps)]
+    assert per_epoch[-1] < 0.5 * 10 * 2 * 20  # episodes end on success, well before the 20-step limit
+    assert per_epoch[-1] < per_epoch[0]

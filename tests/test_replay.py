@@ -6,7 +6,9 @@ from tests.conftest import tagged_episodes, toy_reward
 
 
 def ids(buf):
-    return buf.data["obs"][: len(buf), 0, 0].tolist()
+    """The tag (obs[0, 0]) of each live episode, by slot."""
+    slots = sorted(buf._live_slots().tolist())
+    return [float(buf.data["obs"][buf.start[k], 0]) for k in slots]
 
 
 def offset(eps, k):
@@ -53,19 +55,79 @@ def test_snapshot_round_trip(spec):
     buf.store(tagged_episodes(3, 5), np.random.default_rng(0))
     other = ReplayBuffer(spec, 50)
     other.load_state_arrays(buf.state_arrays())
-    assert len(other) == 3 and other.next_index == buf.next_index
+    assert len(other) == 3 and other.write_row == buf.write_row
     a = buf.sample(64, "future", 0.8, toy_reward, np.random.default_rng(5))
     b = other.sample(64, "future", 0.8, toy_reward, np.random.default_rng(5))
     assert np.array_equal(a.goal, b.goal) and np.array_equal(a.obs, b.obs)
 
 
-def test_million_transition_buffer_holds_20000_episodes_in_float32_without_padding():
+def test_million_transition_buffer_holds_20000_full_episodes_in_float32():
     from herkit.envs import EnvSpec
 
     push = EnvSpec("FetchPush-v4", 25, 3, 4, 1.0, 50)
     buf = ReplayBuffer(push, 1_000_000)
     assert buf.capacity == 20_000
-    # per episode: obs and achieved goals T + 1 rows, desired goals and actions T rows, 4 bytes each
-    per_episode = 4 * (51 * 25 + 51 * 3 + 50 * 3 + 50 * 4)
-    assert sum(v.nbytes for v in buf.data.values()) == 20_000 * per_episode  # 142.6 MB
+    # per episode T + 1 rows of obs, achieved goal, desired goal and action (the last two use T), 4 bytes each
+    per_episode = 4 * 51 * (25 + 3 + 3 + 4)
+    assert sum(v.nbytes for v in buf.data.values()) == 20_000 * per_episode  # 142.8 MB
+    assert buf.n_slots == 20_000 and buf.start.nbytes + buf.length.nbytes < 400_000
     assert all(v.dtype == np.float32 for v in buf.data.values())
+
+
+def short(eps, lengths):
+    return {**eps, "lengths": np.asarray(lengths), "terminated": np.ones(len(lengths), bool)}
+
+
+def test_variable_length_episodes_take_their_own_rows_and_sample_within_themselves(spec):
+    buf = ReplayBuffer(spec, size_transitions=10 * spec.horizon)
+    buf.store(short(tagged_episodes(3, 5), [3, 5, 1]), np.random.default_rng(0))
+    view = buf.episodes()
+    assert view.starts.tolist() == [0, 4, 10] and view.lengths.tolist() == [3, 5, 1]
+    assert buf.write_row == 12 and buf.n_transitions_stored == 9  # T_i + 1 rows each, no padding
+    tr = buf.sample(30_000, "future", 1.0, toy_reward, np.random.default_rng(1))
+    length = view.lengths[tr.episode]
+    assert (tr.t < length).all() and (tr.goal[:, 1] >= tr.t + 1).all() and (tr.goal[:, 1] <= length).all()
+    # transitions are uniform: an episode is drawn in proportion to its length (3 : 5 : 1)
+    share = np.bincount(tr.episode, minlength=3) / len(tr.episode)
+    np.testing.assert_allclose(share, [3 / 9, 5 / 9, 1 / 9], atol=0.01)
+    # 'future' stays uniform over t + 1 .. T_i within each episode
+    first = tr.episode == 1
+    counts = np.bincount(tr.goal[first & (tr.t == 0), 1].astype(int), minlength=6)[1:]
+    assert counts.min() > 0.85 * counts.mean()
+    # the last transition of a terminated episode is terminal, no other one
+    assert np.array_equal(tr.terminal, tr.t + 1 == length)
+    assert np.array_equal(tr.obs[:, 1], tr.t) and np.array_equal(tr.next_obs[:, 1], tr.t + 1)
+
+
+def test_variable_length_fifo_evicts_the_oldest_and_keeps_memory_near_the_steps(spec):
+    buf = ReplayBuffer(spec, size_transitions=4 * spec.horizon)  # 4 x 6 = 24 rows
+    rng = np.random.default_rng(0)
+    for k in range(12):
+        buf.store(short(offset(tagged_episodes(1, 5), 10 * k), [1 + k % 3]), rng)  # lengths 1, 2, 3, 1, ...
+    view = buf.episodes()
+    tags = [float(buf.data["obs"][s, 0]) for s in view.starts]
+    assert tags == sorted(tags) and tags[-1] == 110.0  # oldest first, the newest kept
+    assert sum(view.lengths + 1) <= buf.n_rows and len(buf) > 4  # short episodes: more of them fit
+    rows = view.starts[:, None] + np.arange(4)
+    assert len(set(rows[view.lengths[:, None] + 1 > np.arange(4)].tolist())) == sum(view.lengths + 1)  # no overlap
+
+
+def test_random_overwrite_refuses_short_episodes(spec):
+    buf = ReplayBuffer(spec, 100, overwrite="random")
+    with pytest.raises(ValueError, match="random needs full-length episodes"):
+        buf.store(short(tagged_episodes(1, 5), [2]), np.random.default_rng(0))
+
+
+def test_snapshot_of_the_episode_major_buffer_loads(spec):
+    """Checkpoints written before variable-length episodes: (n, T + 1, dim) arrays."""
+    eps = tagged_episodes(3, 5)
+    old = {k: eps[k] for k in ("obs", "achieved_goal", "desired_goal", "action")}
+    old["counters"] = np.asarray([3, 3, 15], np.int64)
+    buf = ReplayBuffer(spec, 50)
+    buf.load_state_arrays(old)
+    assert len(buf) == 3 and buf.write_row == 18
+    fresh = ReplayBuffer(spec, 50)
+    fresh.store(eps, np.random.default_rng(0))
+    a = buf.sample(64, "future", 0.8, toy_reward, np.random.default_rng(5))
+    b = fresh.sample(64, "future", 0.8, toy_reward, np.random.default_rng(5))
+    assert np.array_equal(a.goal, b.goal) and np.array_equal(a.obs, b.obs) and np.array_equal(a.action, b.action)

@@ -11,7 +11,7 @@ import numpy as np
 import torch
 
 from herkit.config import HerConfig
-from herkit.her import Transitions, concat_transitions, sample_transitions
+from herkit.her import Transitions, as_rows, concat_transitions, sample_transitions
 from herkit.learner import TensorBatch
 from herkit.normalizer import InputNormalizer, Reduce
 from herkit.replay import ReplayBuffer
@@ -53,11 +53,9 @@ class BatchSampler:
 
     def update_normalizer(self, episodes: Mapping[str, np.ndarray]) -> None:
         """Normaliser statistics from ``T`` HER-sampled transitions per episode of ``episodes``."""
-        n = episodes["action"].shape[0]
-        h = self.her
-        tr = sample_transitions(
-            episodes, n, n * episodes["action"].shape[1], h.replay_strategy, h.replay_prob, self.reward_fn, self.rng
-        )
+        rows, h = as_rows(episodes), self.her
+        n_steps = int(rows.lengths.sum())  # T per episode for fixed-length envs, as Baselines
+        tr = sample_transitions(rows, n_steps, h.replay_strategy, h.replay_prob, self.reward_fn, self.rng)
         self.normalizer.update(tr.obs, tr.goal, self.reduce)
 
     def sample(self) -> tuple[Transitions, np.ndarray | None]:
@@ -83,6 +81,7 @@ class BatchSampler:
             action=put(tr.action),
             reward=put(tr.reward),
             is_demo=torch.from_numpy(is_demo).to(self.device) if is_demo is not None else None,
+            terminal=put(tr.terminal) if tr.terminal.any() else None,  # None: nothing terminal (Fetch)
         )
 
     def next_batch(self) -> TensorBatch:

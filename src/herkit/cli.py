@@ -243,7 +243,7 @@ def _train(args: argparse.Namespace, world: Any) -> int:
         file_overrides = load_file(args.config) if args.config else {}
         config = make_config({**file_overrides, **overrides})
         if args.print_config:
-            spec, _ = probe(config.env.env_id)
+            spec, _ = probe(config.env.env_id, config.env.env_kwargs)
             print(describe(resolve(config, spec.horizon)))
             return 0
         # Rank 0 names the run (the default name has a time stamp); the others write under it too.
@@ -252,7 +252,7 @@ def _train(args: argparse.Namespace, world: Any) -> int:
         if RunDir(run_dir).has_checkpoint():
             raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
         if world.size == 1 and config.train.processes > 1:
-            spec, _ = probe(config.env.env_id)  # bad settings fail here once, not in every rank
+            spec, _ = probe(config.env.env_id, config.env.env_kwargs)  # bad settings fail here, not in every rank
             resolve(config, spec.horizon)
             # Every rank must write under the same name, so a default one is fixed here.
             out = [] if chosen else ["--out", str(run_dir)]
@@ -401,10 +401,11 @@ def cmd_demos(args: argparse.Namespace) -> int:
             raise UsageError(f"--episodes must be > 0, got {args.episodes}")
         start = time.perf_counter()
         path = Path(args.path)
-        recorded, attempts = demos.record_checkpoint(path, args.checkpoint, args.episodes, args.seed, args.max_attempts)
+        recorded, attempts, spec = demos.record_checkpoint(
+            path, args.checkpoint, args.episodes, args.seed, args.max_attempts
+        )
         source = path if path.is_dir() else path.parent
         out = Path(args.out) if args.out else source / f"demos-{args.checkpoint}-{args.episodes}"
-        spec, _ = probe(recorded.env_id)
         demos.save(recorded, out, spec)
         print(
             f"recorded {recorded.n_episodes} successful episodes in {attempts} attempts "

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from herkit.policy import Policy
-from herkit.rollout import EnvPool, EpisodeBatch, Exploration, run_episodes
+from herkit.rollout import EnvPool, EpisodeBatch, Exploration, PolicySampling, behaviour, run_episodes
 from herkit.spec import EnvSpec
 from herkit.timing import Timers
 
@@ -23,7 +23,7 @@ class Collector:
         pool: EnvPool,
         spec: EnvSpec,
         policy: Policy,
-        exploration: Exploration,
+        exploration: Exploration | PolicySampling,
         rngs: dict[str, np.random.Generator],
         overlap: bool,
         timers: Timers,
@@ -38,9 +38,8 @@ class Collector:
         start stepping (with the current policy) before this returns."""
         if not self.overlap:
             seeds = self.rngs["env"].integers(0, 2**31 - 1, size=self.pool.n_envs)
-            return run_episodes(
-                self.pool, self.spec, self.policy.act, seeds, self.exploration, self.rngs["explore"], timers=self.timers
-            )
+            act, noise = behaviour(self.policy, self.exploration, self.rngs["explore"])
+            return run_episodes(self.pool, self.spec, act, seeds, noise, self.rngs["explore"], timers=self.timers)
         if self.pending is None:  # nothing in flight: the first cycle of an epoch
             self._start()
         with self.timers("env"):

@@ -16,6 +16,7 @@ choices, range, whether ``--resume`` may change it, and its name in Baselines.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import tomllib
 import types
@@ -27,7 +28,7 @@ from typing import Any
 
 from herkit.errors import HerkitError
 
-ALGOS = ("ddpg", "td3")
+ALGOS = ("ddpg", "td3", "sac", "tqc")
 REPLAY_STRATEGIES = ("future", "futureactual", "final", "episode", "none")
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "bf16", "bf16-hidden")
@@ -59,6 +60,7 @@ def _f(
     default: Any,
     help: str,
     *,
+    factory: Any = None,
     flag: str | None = None,
     choices: tuple[str, ...] | None = None,
     range: str | None = None,
@@ -77,6 +79,8 @@ def _f(
         "resumable": resumable,
         "baselines": baselines,
     }
+    if factory is not None:
+        return field(default_factory=factory, metadata=metadata)
     return field(default=AUTO if auto else default, metadata=metadata)
 
 
@@ -84,6 +88,11 @@ def _f(
 class EnvConfig:
     env_id: str = _f(
         "FetchReach-v4", "Gymnasium goal-env id (Fetch v4 tasks or any env with the goal-env API)", flag="env"
+    )
+    env_kwargs: dict[str, Any] = _f(
+        None,
+        "keyword arguments of gym.make, as JSON (--env-kwargs '{\"continuing_task\": false}') or an [env.kwargs] table",
+        factory=dict,
     )
     fetch_fast_obs: bool = _f(
         True, "Fetch: read observations by cached indices (bitwise the env's own, fewer Python lookups per step)"
@@ -116,7 +125,12 @@ class HerConfig:
 
 @dataclass(frozen=True)
 class AgentConfig:
-    algo: str = _f("td3", "ddpg | td3 (DDPG = same learner, one critic, no smoothing, no delay)", choices=ALGOS)
+    algo: str = _f(
+        "td3",
+        "ddpg | td3 (DDPG = same learner, one critic, no smoothing, no delay) | sac (soft actor-critic, "
+        "Haarnoja et al.) | tqc (SAC with truncated quantile critics, Kuznetsov et al.)",
+        choices=ALGOS,
+    )
     hidden_size: int = _f(256, "units per hidden layer of actor and critic", range=POSITIVE, baselines="hidden")
     hidden_layers: int = _f(3, "hidden layers of actor and critic (ReLU)", range=POSITIVE, baselines="layers")
     actor_lr: float = _f(1e-3, "Adam learning rate of the actor", range=POSITIVE, baselines="pi_lr")
@@ -131,8 +145,9 @@ class AgentConfig:
         baselines="polyak",
     )
     action_l2: float = _f(
-        1.0, "weight of the L2 penalty on (action / max_action) in the actor loss", range=NON_NEGATIVE,
-        baselines="action_l2",
+        None, "weight of the L2 penalty on (action / max_action) in the actor loss",
+        auto="ddpg, td3 1.0 (Baselines); sac, tqc 0 (their entropy term keeps actions from saturating)",
+        range=NON_NEGATIVE, baselines="action_l2",
     )  # fmt: skip
     clip_obs: float = _f(
         200.0, "raw observations and goals are clipped to [-clip_obs, clip_obs]", range=POSITIVE, baselines="clip_obs"
@@ -144,14 +159,33 @@ class AgentConfig:
         0.01, "normaliser std floor: std = sqrt(max(eps^2, var))", range=POSITIVE, baselines="norm_eps"
     )
     clip_return: bool = _f(
-        True, "clip critic targets to [-1/(1-gamma), 0] (Fetch rewards are in {-1, 0})", baselines="clip_return"
+        True,
+        "clip critic targets to the discounted range of the env's sparse rewards: [-1/(1-gamma), 0] for Fetch's "
+        "{-1, 0}, [0, 1/(1-gamma)] for {0, 1} (turn it off for dense rewards)",
+        baselines="clip_return",
     )
-    n_critics: int = _f(None, "critics; the target uses their min", auto="td3 2, ddpg 1")
+    n_critics: int = _f(
+        None, "critics; the target uses their min (tqc: pools their quantiles)", auto="ddpg 1; td3, sac, tqc 2",
+        range=POSITIVE,
+    )  # fmt: skip
     target_noise: float = _f(
-        None, "std of target-policy smoothing noise (x max_action)", auto="td3 0.2, ddpg 0", range=NON_NEGATIVE
+        None, "td3: std of target-policy smoothing noise (x max_action)", auto="td3 0.2, else 0", range=NON_NEGATIVE
     )
-    target_noise_clip: float = _f(0.5, "smoothing noise is clipped to [-c, c]", range=NON_NEGATIVE)
-    policy_delay: int = _f(None, "critic updates per actor update", auto="td3 2, ddpg 1", range=POSITIVE)
+    target_noise_clip: float = _f(0.5, "td3: smoothing noise is clipped to [-c, c]", range=NON_NEGATIVE)
+    policy_delay: int = _f(None, "critic updates per actor update", auto="td3 2, else 1", range=POSITIVE)
+    ent_coef: float | None = _f(
+        None,
+        "sac, tqc: a fixed entropy temperature alpha; default: learned towards target_entropy",
+        range=NON_NEGATIVE,
+    )
+    init_ent_coef: float = _f(1.0, "sac, tqc: the learned temperature's start (as SB3)", range=POSITIVE)
+    target_entropy: float | None = _f(
+        None, "sac, tqc: the entropy the learned temperature aims for; default: -(action dimensions), as SAC"
+    )
+    n_quantiles: int = _f(25, "tqc: quantiles per critic (sb3-contrib: 25)", range=POSITIVE)
+    drop_quantiles: int = _f(
+        2, "tqc: top quantiles per critic dropped from the pooled target (sb3-contrib: 2)", range=NON_NEGATIVE
+    )
     target_update: str = _f(
         "cycle",
         "when target nets move: cycle (Baselines: once after each cycle's batches) | actor_step (TD3 paper)",
@@ -201,10 +235,11 @@ class TrainConfig:
         10, "deterministic test episodes per worker per epoch", range=NON_NEGATIVE, baselines="n_test_rollouts"
     )
     random_eps: float = _f(
-        0.3, "probability of a uniformly random action in training rollouts", range=UNIT, baselines="random_eps"
-    )
+        0.3, "ddpg, td3: probability of a uniformly random action in training rollouts (sac and tqc explore by "
+        "sampling their own policy)", range=UNIT, baselines="random_eps",
+    )  # fmt: skip
     noise_eps: float = _f(
-        0.2, "std of Gaussian action noise (x max_action) in training rollouts", range=NON_NEGATIVE,
+        0.2, "ddpg, td3: std of Gaussian action noise (x max_action) in training rollouts", range=NON_NEGATIVE,
         baselines="noise_eps",
     )  # fmt: skip
     workers: int = _f(
@@ -288,8 +323,9 @@ RENAMED = {
     "out": "run_dir",
     "demos": "dataset",
     "env": "env_id",
+    "kwargs": "env_kwargs",
 }
-QUIET_RENAMES = {"out", "demos", "env"}  # these are the flags' names: no warning
+QUIET_RENAMES = {"out", "demos", "env", "kwargs"}  # these are the flags' names: no warning
 
 
 @dataclass(frozen=True)
@@ -329,6 +365,8 @@ def _field_index() -> dict[str, tuple[str, dataclasses.Field[Any]]]:
 def _base_type(section: str, f: dataclasses.Field[Any]) -> tuple[type, bool]:
     """The field's scalar type and whether None is allowed."""
     hint = typing.get_type_hints(SECTIONS[section])[f.name]
+    if typing.get_origin(hint) is dict:
+        return dict, False
     if typing.get_origin(hint) in (typing.Union, types.UnionType):
         return next(a for a in typing.get_args(hint) if a is not type(None)), True
     return hint, False
@@ -347,6 +385,8 @@ def coerce(name: str, value: Any) -> Any:
         if optional:
             return None
         raise ConfigError(f"{name} may not be empty")
+    if typ is dict:
+        return _json_object(name, value)
     try:
         if typ is bool:
             if isinstance(value, bool):
@@ -367,6 +407,22 @@ def coerce(name: str, value: Any) -> Any:
         return str(value)
     except (TypeError, ValueError):
         raise ConfigError(f"{name} must be {typ.__name__}, got {value!r}") from None
+
+
+def _json_object(name: str, value: Any) -> dict[str, Any]:
+    """A table of plain values: from a file as it is, from the command line as a JSON object."""
+    if isinstance(value, str):
+        try:
+            value = json.loads(value)
+        except ValueError as exc:
+            raise ConfigError(f"{name} must be a JSON object, e.g. '{{\"key\": 1}}'; got {value!r} ({exc})") from None
+    if not isinstance(value, dict):
+        raise ConfigError(f"{name} must be a table of settings (a JSON object), got {value!r}")
+    try:
+        json.dumps(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must hold plain values (numbers, strings, booleans, lists, tables)") from None
+    return dict(value)
 
 
 def load_file(path: str | Path) -> dict[str, Any]:
@@ -486,6 +542,7 @@ def resolve(config: Config, horizon: int) -> Config:
     validate(config)
     a, t = config.agent, config.train
     td3 = a.algo == "td3"
+    deterministic = a.algo in ("ddpg", "td3")
     reach = config.env.env_id.startswith("FetchReach")
 
     def pick(value: Any, default: Any) -> Any:
@@ -495,9 +552,10 @@ def resolve(config: Config, horizon: int) -> Config:
         a,
         gamma=pick(a.gamma, 1.0 - 1.0 / horizon),
         polyak=pick(a.polyak, 0.995 if a.target_update == "actor_step" else 0.95),
-        n_critics=pick(a.n_critics, 2 if td3 else 1),
+        n_critics=pick(a.n_critics, 1 if a.algo == "ddpg" else 2),
         target_noise=pick(a.target_noise, 0.2 if td3 else 0.0),
         policy_delay=pick(a.policy_delay, 2 if td3 else 1),
+        action_l2=pick(a.action_l2, 1.0 if deterministic else 0.0),
     )
     train = dataclasses.replace(
         t, cycles=pick(t.cycles, 10 if reach else 50), workers=pick(t.workers, 1 if reach else 4)
@@ -537,8 +595,10 @@ def validate(config: Config) -> None:
             "overlap_rollouts steps the envs in rollout processes while the learner trains; "
             "rollout_processes must be > 0"
         )
-    if a.n_critics is not AUTO and a.n_critics not in (1, 2):
-        raise ConfigError(f"n_critics must be 1 or 2, got {a.n_critics}")
+    if a.n_critics is not AUTO and a.algo in ("ddpg", "td3", "sac") and a.n_critics not in (1, 2):
+        raise ConfigError(f"n_critics must be 1 or 2 for {a.algo}, got {a.n_critics}")
+    if a.algo == "tqc" and a.drop_quantiles >= a.n_quantiles:
+        raise ConfigError(f"drop_quantiles ({a.drop_quantiles}) must be smaller than n_quantiles ({a.n_quantiles})")
     if d.dataset and d.demo_batch >= t.batch_size:
         raise ConfigError(f"demo_batch ({d.demo_batch}) must be smaller than batch_size ({t.batch_size})")
     if d.dataset and d.demo_batch == 0:
@@ -552,7 +612,7 @@ def describe(config: Config) -> str:
         lines.append(f"\n[{section}]")
         for f in dataclasses.fields(cls):
             value = getattr(getattr(config, section), f.name)
-            setting = f"{f.name} = {_toml_value(value)}"
+            setting = f"{f.name} = {toml_value(value)}"
             meta = f.metadata
             notes = [meta["help"]]
             if meta["auto"]:
@@ -565,7 +625,12 @@ def describe(config: Config) -> str:
     return "\n".join(lines)
 
 
-def _toml_value(value: Any) -> str:
+def toml_value(value: Any) -> str:
+    """``value`` as TOML source (tables inline), as describe() and sweep configs write it."""
+    if isinstance(value, dict):
+        return "{" + ", ".join(f"{json.dumps(str(k))} = {toml_value(v)}" for k, v in value.items()) + "}"
+    if isinstance(value, list):
+        return "[" + ", ".join(toml_value(v) for v in value) + "]"
     if value is AUTO:
         return '"auto"'
     if value is None:

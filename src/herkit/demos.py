@@ -38,9 +38,11 @@ class DemoError(HerkitError, ValueError):
 
 @dataclass(frozen=True)
 class DemoSet:
+    """Whole episodes, padded to the time limit T, with ``lengths`` and ``terminated`` among the episode arrays."""
+
     env_id: str
     episodes: dict[str, np.ndarray]
-    rewards: np.ndarray  # (n, T) env rewards of the stored transitions
+    rewards: np.ndarray  # (n, T) env rewards of the stored transitions (the first lengths[i] of each row)
     success: np.ndarray  # (n,) is_success at the last step
     epochs: np.ndarray  # (n,) epoch of the run each episode came from; -1 if not from a training run
     metadata: dict[str, Any] = field(default_factory=dict)
@@ -54,8 +56,12 @@ class DemoSet:
         return int(self.episodes["action"].shape[1])
 
     @property
+    def lengths(self) -> np.ndarray:
+        return self.episodes["lengths"]
+
+    @property
     def n_transitions(self) -> int:
-        return self.n_episodes * self.horizon
+        return int(self.lengths.sum())
 
     def summary(self) -> str:
         epochs = self.epochs[self.epochs >= 0]
@@ -73,7 +79,7 @@ def empty(spec: EnvSpec, metadata: dict[str, Any] | None = None) -> DemoSet:
     shapes = episode_shapes(spec)
     return DemoSet(
         env_id=spec.env_id,
-        episodes={k: np.zeros((0, *shapes[k]), np.float32) for k in EPISODE_KEYS},
+        episodes=_with_lengths({k: np.zeros((0, *shapes[k]), np.float32) for k in EPISODE_KEYS}),
         rewards=np.zeros((0, spec.horizon), np.float32),
         success=np.zeros(0, bool),
         epochs=np.zeros(0, np.int64),
@@ -81,10 +87,20 @@ def empty(spec: EnvSpec, metadata: dict[str, Any] | None = None) -> DemoSet:
     )
 
 
+def _with_lengths(episodes: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Episode arrays with ``lengths`` and ``terminated`` (full length, not terminated, where missing)."""
+    n, horizon = episodes["action"].shape[:2]
+    return {
+        **episodes,
+        "lengths": np.asarray(episodes.get("lengths", np.full(n, horizon)), np.int64),
+        "terminated": np.asarray(episodes.get("terminated", np.zeros(n, bool)), bool),
+    }
+
+
 def successful(batch: EpisodeBatch, env_id: str, reward_fn: RewardFn, epoch: int = -1) -> DemoSet:
-    """The successful episodes of a batch (success = is_success at the last step)."""
+    """The successful episodes of a batch (success = is_success at each episode's last step)."""
     keep = batch.success > 0.5
-    episodes = {k: v[keep] for k, v in batch.episodes.items()}
+    episodes = _with_lengths({k: v[keep] for k, v in batch.episodes.items()})
     rewards = np.asarray(
         reward_fn(episodes["achieved_goal"][:, 1:], episodes["desired_goal"], None), np.float32
     ).reshape(episodes["action"].shape[:2])
@@ -97,7 +113,7 @@ def concat(a: DemoSet, b: DemoSet) -> DemoSet:
         raise DemoError(f"cannot join demos of {a.env_id} and {b.env_id}")
     return replace(
         a,
-        episodes={k: np.concatenate([a.episodes[k], b.episodes[k]]) for k in EPISODE_KEYS},
+        episodes={k: np.concatenate([a.episodes[k], b.episodes[k]]) for k in (*EPISODE_KEYS, "lengths", "terminated")},
         rewards=np.concatenate([a.rewards, b.rewards]),
         success=np.concatenate([a.success, b.success]),
         epochs=np.concatenate([a.epochs, b.epochs]),
@@ -163,21 +179,23 @@ def save(demos: DemoSet, path: Path, spec: EnvSpec) -> Path:
     ep = demos.episodes
     buffers = []
     for i in range(demos.n_episodes):
-        success = np.zeros(demos.horizon + 1, bool)
+        length, ended = int(demos.lengths[i]), bool(demos.episodes["terminated"][i])
+        success = np.zeros(length + 1, bool)
         success[-1] = bool(demos.success[i])
+        desired = ep["desired_goal"][i, :length]
         buffers.append(
             EpisodeBuffer(
                 id=i,
                 observations={
-                    "observation": ep["obs"][i],
-                    "achieved_goal": ep["achieved_goal"][i],
+                    "observation": ep["obs"][i, : length + 1],
+                    "achieved_goal": ep["achieved_goal"][i, : length + 1],
                     # Gymnasium returns the goal with every observation; row T repeats the last goal.
-                    "desired_goal": np.concatenate([ep["desired_goal"][i], ep["desired_goal"][i][-1:]]),
+                    "desired_goal": np.concatenate([desired, desired[-1:]]),
                 },
-                actions=ep["action"][i],
-                rewards=demos.rewards[i],
-                terminations=np.zeros(demos.horizon, bool),
-                truncations=np.eye(1, demos.horizon, demos.horizon - 1, dtype=bool)[0],
+                actions=ep["action"][i, :length],
+                rewards=demos.rewards[i, :length],
+                terminations=np.eye(1, length, length - 1, dtype=bool)[0] & ended,
+                truncations=np.eye(1, length, length - 1, dtype=bool)[0] & (not ended),
                 infos={"is_success": success},
             )
         )
@@ -197,6 +215,7 @@ def save(demos: DemoSet, path: Path, spec: EnvSpec) -> Path:
                 "action_dim": spec.action_dim,
                 "max_action": spec.max_action,
                 "horizon": spec.horizon,
+                "env_kwargs": spec.env_kwargs,
             },
             "herkit_epochs": [int(e) for e in demos.epochs],
             "herkit_metadata": demos.metadata,
@@ -248,19 +267,28 @@ def load_minari(source: str) -> DemoSet:
         raise DemoError(f"{source}: the dataset names no env id")
     if not episodes:
         raise DemoError(f"{source} holds no episodes")
-    lengths = {len(e.actions) for e in episodes}
-    if len(lengths) != 1:
-        raise DemoError(f"{source}: episodes have different lengths {sorted(lengths)}; herkit needs fixed-length ones")
+    lengths = np.asarray([len(e.actions) for e in episodes], np.int64)
+    horizon = int(meta.get("herkit_spec", {}).get("horizon") or lengths.max())
+    if lengths.max() > horizon or lengths.min() < 1:
+        raise DemoError(
+            f"{source}: episode lengths {lengths.min()}-{lengths.max()} do not fit the time limit {horizon}"
+        )
+
+    def padded(x: np.ndarray, rows: int) -> np.ndarray:  # repeat the last row up to the time limit
+        x = np.asarray(x, np.float32)
+        return np.concatenate([x, np.repeat(x[-1:], rows - len(x), axis=0)]) if len(x) < rows else x
+
     try:
-        obs = np.stack([e.observations["observation"] for e in episodes]).astype(np.float32)
-        achieved = np.stack([e.observations["achieved_goal"] for e in episodes]).astype(np.float32)
-        desired = np.stack([e.observations["desired_goal"][:-1] for e in episodes]).astype(np.float32)
+        obs = np.stack([padded(e.observations["observation"], horizon + 1) for e in episodes])
+        achieved = np.stack([padded(e.observations["achieved_goal"], horizon + 1) for e in episodes])
+        desired = np.stack([padded(e.observations["desired_goal"][:-1], horizon) for e in episodes])
     except (KeyError, TypeError, IndexError):
         raise DemoError(
             f"{source}: observations are not goal-env dicts (observation, achieved_goal, desired_goal)"
         ) from None
-    action = np.stack([e.actions for e in episodes]).astype(np.float32)
-    rewards = np.stack([e.rewards for e in episodes]).astype(np.float32)
+    action = np.stack([padded(e.actions, horizon) for e in episodes])
+    rewards = np.stack([padded(e.rewards, horizon) for e in episodes])
+    terminated = np.asarray([bool(np.asarray(e.terminations)[-1]) for e in episodes])
     success = np.asarray(
         [bool(np.asarray(e.infos.get("is_success", [0]))[-1]) if isinstance(e.infos, dict) else False for e in episodes]
     )
@@ -271,7 +299,14 @@ def load_minari(source: str) -> DemoSet:
     metadata.setdefault("source", str(source))
     return DemoSet(
         env_id=env_id,
-        episodes={"obs": obs, "achieved_goal": achieved, "desired_goal": desired, "action": action},
+        episodes={
+            "obs": obs,
+            "achieved_goal": achieved,
+            "desired_goal": desired,
+            "action": action,
+            "lengths": lengths,
+            "terminated": terminated,
+        },  # fmt: skip
         rewards=rewards,
         success=success,
         epochs=epochs,
@@ -313,7 +348,7 @@ def load_baselines_npz(path: Path, env_id: str, reward_fn: RewardFn, allow_pickl
     rewards = np.asarray(reward_fn(achieved[:, 1:], desired, None), np.float32).reshape(n, -1)
     return DemoSet(
         env_id=env_id,
-        episodes={"obs": obs, "achieved_goal": achieved, "desired_goal": desired, "action": action},
+        episodes=_with_lengths({"obs": obs, "achieved_goal": achieved, "desired_goal": desired, "action": action}),
         rewards=rewards,
         success=success,
         epochs=np.full(n, -1, np.int64),
@@ -381,9 +416,10 @@ class DemoRecorder:
 
 def record_checkpoint(
     path: Path, which: str, episodes: int, seed: int = 0, max_attempts: int | None = None
-) -> tuple[DemoSet, int]:
+) -> tuple[DemoSet, int, EnvSpec]:
     """``herkit demos record``: ``episodes`` successful episodes of a run's (or checkpoint's) policy,
-    with the source and the checkpoint's epoch in the metadata; also returns the attempts it took."""
+    with the source and the checkpoint's epoch in the metadata; also returns the attempts it took and
+    the policy's env spec."""
     from herkit import checkpoint
     from herkit.rundir import resolve_checkpoint
 
@@ -401,7 +437,7 @@ def record_checkpoint(
         epoch=epoch,
     )
     epochs = np.full(recorded.n_episodes, epoch if epoch is not None else -1, np.int64)
-    return replace(recorded, metadata=meta, epochs=epochs), attempts
+    return replace(recorded, metadata=meta, epochs=epochs), attempts, policy.spec
 
 
 def record_from_policy(
@@ -415,11 +451,11 @@ def record_from_policy(
     from herkit.evaluate import EVAL_SEED_SALT
     from herkit.rollout import EnvPool, run_episodes
 
-    spec, reward_fn = probe(policy.env_id)
+    spec, reward_fn = probe(policy.env_id, policy.spec.env_kwargs)
     limit = max_attempts if max_attempts is not None else 20 * episodes
     rng = np.random.default_rng([seed, EVAL_SEED_SALT, 1])
     kept, attempts = empty(spec), 0
-    with EnvPool(policy.env_id, min(n_envs, episodes)) as pool:
+    with EnvPool(policy.env_id, min(n_envs, episodes), kwargs=policy.spec.env_kwargs) as pool:
         while kept.n_episodes < episodes and attempts < limit:
             batch = run_episodes(pool, spec, policy.act, rng.integers(0, 2**31 - 1, size=pool.n_envs))
             attempts += pool.n_envs

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import difflib
+import importlib
 import io
+import json
 import os
+import sys
 from typing import Any
 
 import gymnasium as gym
@@ -41,22 +45,80 @@ def register_envs() -> None:
     _registered = True
 
 
-def make_env(env_id: str, render_mode: str | None = None, fast_obs: bool = False, **kwargs: Any) -> gym.Env[Any, Any]:
-    """Make an env by id, or raise EnvError naming the Fetch ids or what API is missing.
+def _defined_in(entry_point: Any, module: str) -> bool:
+    """Whether a registry entry point (a "module:attr" string or a callable) lives in ``module``."""
+    where = entry_point.split(":")[0] if isinstance(entry_point, str) else getattr(entry_point, "__module__", "")
+    return bool(where) and (where == module or where.startswith(module + "."))
+
+
+def _import_env_module(env_id: str) -> str:
+    """For Gymnasium's ``module:EnvId`` syntax, import the module (which registers the env); return the id."""
+    if ":" not in env_id:
+        return env_id
+    module, _, name = env_id.partition(":")
+    try:
+        try:
+            importlib.import_module(module)
+        except ModuleNotFoundError as missing:
+            # `herkit` (the console script) does not put the current directory on sys.path, as
+            # `python -m` would: a module in the directory the user runs herkit from is found too.
+            here = os.getcwd()
+            if missing.name != module.split(".")[0] or here in sys.path:
+                raise
+            sys.path.insert(0, here)
+            importlib.import_module(module)
+    except Exception as exc:  # ImportError, or whatever the module raises while it imports
+        hint = (
+            " (install it, or run herkit where it is, or put it on PYTHONPATH)" if isinstance(exc, ImportError) else ""
+        )
+        raise EnvError(
+            f"cannot import module {module!r} for env {env_id!r}: {type(exc).__name__}: {exc}{hint}"
+        ) from None
+    if name not in gym.registry:
+        mine = sorted(k for k, v in gym.registry.items() if _defined_in(v.entry_point, module))
+        listed = f"it registers {', '.join(mine)}" if mine else "it registers no env"
+        raise EnvError(f"module {module!r} does not register {name!r} ({listed})")
+    return name
+
+
+def check_env_id(env_id: str) -> str:
+    """The registered id behind ``env_id`` (importing a ``module:`` first), or EnvError saying why not."""
+    register_envs()
+    name = _import_env_module(env_id)
+    if name not in gym.registry:
+        close = difflib.get_close_matches(name, list(gym.registry), n=1)
+        hint = f" (did you mean {close[0]}?)" if close else ""
+        raise EnvError(
+            f"unknown env id {env_id!r}{hint}; the Fetch tasks are {', '.join(FETCH_IDS)}, and an env of your "
+            "own package is MODULE:ID (the module registers it on import)"
+        )
+    return name
+
+
+def make_env(
+    env_id: str,
+    kwargs: dict[str, Any] | None = None,
+    render_mode: str | None = None,
+    fast_obs: bool = False,
+) -> gym.Env[Any, Any]:
+    """Make an env by id (or Gymnasium's ``module:EnvId``) with ``gym.make`` keyword arguments, or raise
+    EnvError naming what is wrong: an unknown id, a module that does not import or register it,
+    arguments the env rejects, a missing piece of the goal-env API.
 
     ``fast_obs`` wraps gymnasium-robotics' Fetch envs in :class:`herkit.fast_fetch.FastFetchObservations`
-    (bitwise-equal observations, faster); other envs are returned as they are. ``kwargs`` go to
-    ``gym.make``.
+    (bitwise-equal observations, faster); other envs are returned as they are.
     """
-    register_envs()
-    if env_id not in gym.registry:
-        close = difflib.get_close_matches(env_id, list(gym.registry), n=1)
-        hint = f" (did you mean {close[0]}?)" if close else ""
-        raise EnvError(f"unknown env id {env_id!r}{hint}; the Fetch tasks are {', '.join(FETCH_IDS)}")
+    name = check_env_id(env_id)
+    kwargs = dict(kwargs or {})
+    if render_mode:
+        kwargs["render_mode"] = render_mode
     try:
-        env = gym.make(env_id, render_mode=render_mode, **kwargs) if render_mode else gym.make(env_id, **kwargs)
-    except Exception as exc:  # gym.make raises many kinds for broken installs
-        raise EnvError(f"cannot make {env_id}: {type(exc).__name__}: {exc}".splitlines()[0]) from None
+        env = gym.make(name, **kwargs)
+    except Exception as exc:  # gym.make raises many kinds: bad kwargs, broken installs
+        given = (
+            f" with env kwargs {json.dumps({k: v for k, v in kwargs.items() if k != 'render_mode'})}" if kwargs else ""
+        )
+        raise EnvError(f"cannot make {env_id}{given}: {type(exc).__name__}: {exc}".splitlines()[0]) from None
     check_goal_env(env, env_id)
     if fast_obs:
         from herkit.fast_fetch import FastFetchObservations, supports
@@ -82,10 +144,12 @@ def check_goal_env(env: gym.Env[Any, Any], env_id: str) -> None:
         raise EnvError(f"{env_id} has a {type(env.action_space).__name__} action space; herkit needs a Box")
     if env.spec is None or env.spec.max_episode_steps is None:
         env.close()
-        raise EnvError(f"{env_id} has no max_episode_steps; herkit needs fixed-length episodes")
+        raise EnvError(f"{env_id} has no max_episode_steps; herkit needs a time limit (episodes may end earlier)")
 
 
-def env_spec(env: gym.Env[Any, Any]) -> EnvSpec:
+def env_spec(env: gym.Env[Any, Any], env_id: str | None = None, kwargs: dict[str, Any] | None = None) -> EnvSpec:
+    """The spec of a made env; ``env_id`` and ``kwargs`` as given to :func:`make_env` (so that other
+    processes, eval and resume make the same env again)."""
     space = env.observation_space
     assert isinstance(space, gym.spaces.Dict) and env.spec is not None
     action_space = env.action_space
@@ -94,12 +158,13 @@ def env_spec(env: gym.Env[Any, Any]) -> EnvSpec:
     if not np.allclose(high, -np.asarray(action_space.low)) or not np.allclose(high, high.flat[0]):
         raise EnvError(f"{env.spec.id}: herkit needs a symmetric action box with one bound, got {action_space}")
     return EnvSpec(
-        env_id=env.spec.id,
+        env_id=env_id or env.spec.id,
         obs_dim=int(np.prod(space["observation"].shape or (0,))),
         goal_dim=int(np.prod(space["desired_goal"].shape or (0,))),
         action_dim=int(np.prod(action_space.shape or (0,))),
         max_action=float(high.flat[0]),
         horizon=int(env.spec.max_episode_steps or 0),
+        env_kwargs=dict(kwargs or {}),
     )
 
 
@@ -108,7 +173,22 @@ def reward_function(env: gym.Env[Any, Any]) -> RewardFn:
     return env.unwrapped.compute_reward  # type: ignore[attr-defined,no-any-return]
 
 
-def probe(env_id: str) -> tuple[EnvSpec, RewardFn]:
-    """Spec and reward function of an env id (raises EnvError on bad ids)."""
-    env = make_env(env_id)
-    return env_spec(env), reward_function(env)
+def reward_range(env: gym.Env[Any, Any], reward_fn: RewardFn, resets: int = 5) -> tuple[float, float]:
+    """The sparse reward's two values, from the reward of goals reached (achieved == desired) and of
+    the envs' own starting states (a goal not reached): Fetch (-1, 0), PointMaze (0, 1)."""
+    values = []
+    for seed in range(resets):
+        obs, _ = env.reset(seed=seed)
+        goal = np.asarray(obs["desired_goal"])[None]
+        values += [reward_fn(goal, goal, None), reward_fn(np.asarray(obs["achieved_goal"])[None], goal, None)]
+    flat = np.concatenate([np.asarray(v, np.float64).reshape(-1) for v in values])
+    return float(flat.min()) + 0.0, float(flat.max()) + 0.0  # + 0.0: no negative zero
+
+
+def probe(env_id: str, kwargs: dict[str, Any] | None = None) -> tuple[EnvSpec, RewardFn]:
+    """Spec and reward function of an env id and its kwargs (raises EnvError on bad ids or kwargs)."""
+    env = make_env(env_id, kwargs)
+    reward_fn = reward_function(env)
+    spec = dataclasses.replace(env_spec(env, env_id, kwargs), reward_range=reward_range(env, reward_fn))
+    env.close()
+    return spec, reward_fn

@@ -52,11 +52,12 @@ def evaluate(policy: Policy, episodes: int, seed: int = 0, n_envs: int = 10) -> 
     """Run ``episodes`` deterministic episodes; success = ``is_success`` at the last step."""
     if episodes <= 0:
         raise ValueError("episodes must be > 0")
-    env = make_env(policy.env_id)
-    spec = env_spec(env)
+    kwargs = policy.spec.env_kwargs
+    env = make_env(policy.env_id, kwargs)
+    spec = env_spec(env, policy.env_id, kwargs)
     env.close()
     rng = np.random.default_rng([seed, EVAL_SEED_SALT])
-    with EnvPool(policy.env_id, min(episodes, n_envs)) as pool:
+    with EnvPool(policy.env_id, min(episodes, n_envs), kwargs=kwargs) as pool:
         result = run_many(pool, spec, policy.act, episodes, rng)
     k = int(result.success.sum())
     low, high = wilson_interval(k, episodes)

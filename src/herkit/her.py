@@ -1,16 +1,23 @@
-"""Hindsight relabelling: a pure sampler over episode-major arrays.
+"""Hindsight relabelling: a pure sampler over episodes stored as rows.
 
 Time-index convention (used everywhere in herkit): an episode of T steps has
 ``obs`` and ``achieved_goal`` with T + 1 rows (row t is before action t, row
 t + 1 after it) and ``desired_goal`` and ``action`` with T rows. Transition t
 is (obs[t], action[t], obs[t + 1]) and its reward is
 ``compute_reward(achieved_goal[t + 1], goal, info)``.
+
+Episodes may end before the time limit (an env that terminates on success): each
+keeps its own length T_i <= T, 'future' goals come from its own steps t + 1 .. T_i,
+and its last transition is terminal if the env terminated it (not if it was cut
+off by the time limit). Where every episode has the full length T, sampling draws
+exactly what Baselines' episode-major sampler draws.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from typing import Any
 
 import numpy as np
 
@@ -30,10 +37,63 @@ class Transitions:
     is_relabelled: np.ndarray
     episode: np.ndarray
     t: np.ndarray
+    terminal: np.ndarray  # bool: the env terminated the episode after this transition (no bootstrap)
 
 
-def relabel_indices(t: np.ndarray, horizon: int, strategy: str, rng: np.random.Generator) -> np.ndarray:
-    """Index into achieved_goal of the replacement goal for each transition t.
+@dataclass(frozen=True)
+class EpisodeRows:
+    """Episodes stored back to back as rows of flat arrays.
+
+    Episode i's obs and achieved goals are rows ``starts[i] .. starts[i] + lengths[i]`` (T_i + 1 rows),
+    its desired goals and actions rows ``starts[i] .. starts[i] + lengths[i] - 1``. ``horizon`` is the
+    env's time limit T.
+    """
+
+    obs: np.ndarray
+    achieved_goal: np.ndarray
+    desired_goal: np.ndarray
+    action: np.ndarray
+    starts: np.ndarray
+    lengths: np.ndarray
+    terminated: np.ndarray
+    horizon: int
+
+    @property
+    def n_episodes(self) -> int:
+        return int(self.starts.shape[0])
+
+    @property
+    def full_length(self) -> bool:
+        """Every episode runs to the time limit (the fixed-length case: Fetch)."""
+        return bool(np.all(self.lengths == self.horizon))
+
+
+def as_rows(episodes: Mapping[str, Any]) -> EpisodeRows:
+    """A batch of episodes in episode-major arrays ``(n, T + 1, dim)`` / ``(n, T, dim)``, with optional
+    ``lengths`` (n,) and ``terminated`` (n,), as rows for :func:`sample_transitions`."""
+    obs = np.asarray(episodes["obs"])
+    n, rows = obs.shape[0], obs.shape[1]
+
+    def pad(x: np.ndarray) -> np.ndarray:  # T rows -> T + 1 rows per episode
+        return np.concatenate([x, np.zeros_like(x[:, :1])], axis=1)
+
+    lengths = episodes.get("lengths")
+    terminated = episodes.get("terminated")
+    return EpisodeRows(
+        obs=obs.reshape(n * rows, -1),
+        achieved_goal=np.asarray(episodes["achieved_goal"]).reshape(n * rows, -1),
+        desired_goal=pad(np.asarray(episodes["desired_goal"])).reshape(n * rows, -1),
+        action=pad(np.asarray(episodes["action"])).reshape(n * rows, -1),
+        starts=np.arange(n, dtype=np.int64) * rows,
+        lengths=np.full(n, rows - 1, np.int64) if lengths is None else np.asarray(lengths, np.int64),
+        terminated=np.zeros(n, bool) if terminated is None else np.asarray(terminated, bool),
+        horizon=rows - 1,
+    )
+
+
+def relabel_indices(t: np.ndarray, horizon: int | np.ndarray, strategy: str, rng: np.random.Generator) -> np.ndarray:
+    """Index into achieved_goal of the replacement goal for each transition t of an episode of
+    ``horizon`` steps (one length for all, or each transition's own episode length).
 
     future:  uniform in [t + 1, T], as Baselines' floor(U * (T - t)) + t + 1
     final:   T (the last achieved goal)
@@ -49,53 +109,67 @@ def relabel_indices(t: np.ndarray, horizon: int, strategy: str, rng: np.random.G
 
 
 def sample_transitions(
-    episodes: Mapping[str, np.ndarray],
-    n_episodes: int,
+    episodes: EpisodeRows,
     batch_size: int,
     strategy: str,
     replay_prob: float,
     reward_fn: RewardFn,
     rng: np.random.Generator,
 ) -> Transitions:
-    """Sample ``batch_size`` transitions uniformly from the first ``n_episodes`` episodes.
+    """Sample ``batch_size`` transitions uniformly from the stored episodes' transitions.
 
     With probability ``replay_prob`` a transition's goal is replaced by an achieved
     goal of the same episode chosen by ``strategy`` (``futureactual``: half of them by
     a desired goal of a random stored transition instead); rewards are then recomputed
     with the env's vectorised reward from the *next* achieved goal.
     """
-    if n_episodes <= 0:
+    n = episodes.n_episodes
+    if n <= 0:
         raise ValueError("cannot sample from an empty buffer")
-    action = episodes["action"]
-    horizon = action.shape[1]
-    ep = rng.integers(0, n_episodes, size=batch_size)
-    t = rng.integers(0, horizon, size=batch_size)
-    goal = episodes["desired_goal"][ep, t]
+    fixed = episodes.full_length
+    ep, t = _draw(episodes, batch_size, rng, fixed)
+    length: int | np.ndarray = episodes.horizon if fixed else episodes.lengths[ep]
+    row = episodes.starts[ep] + t
+    goal = episodes.desired_goal[row]
     relabel = rng.random(batch_size) < replay_prob
     if strategy != "none" and relabel.any():
-        future = relabel_indices(t, horizon, "future" if strategy == "futureactual" else strategy, rng)
-        goal[relabel] = episodes["achieved_goal"][ep[relabel], future[relabel]]
+        future = relabel_indices(t, length, "future" if strategy == "futureactual" else strategy, rng)
+        goal[relabel] = episodes.achieved_goal[(episodes.starts[ep] + future)[relabel]]
         if strategy == "futureactual":
             # spitis/mrl's futureactual: half of the relabelled goals are goals the env actually set,
             # the desired goal of a random stored transition (mostly of another episode).
             actual = relabel & (rng.random(batch_size) < 0.5)
-            other_ep, other_t = rng.integers(0, n_episodes, size=batch_size), rng.integers(0, horizon, size=batch_size)
-            goal[actual] = episodes["desired_goal"][other_ep[actual], other_t[actual]]
+            other_ep, other_t = _draw(episodes, batch_size, rng, fixed)
+            goal[actual] = episodes.desired_goal[(episodes.starts[other_ep] + other_t)[actual]]
     else:
         relabel[:] = False
-    achieved_next = episodes["achieved_goal"][ep, t + 1]
+    achieved_next = episodes.achieved_goal[row + 1]
     reward = np.asarray(reward_fn(achieved_next, goal, None), dtype=np.float32).reshape(batch_size)
     return Transitions(
-        obs=episodes["obs"][ep, t],
-        next_obs=episodes["obs"][ep, t + 1],
+        obs=episodes.obs[row],
+        next_obs=episodes.obs[row + 1],
         goal=goal,
-        action=action[ep, t],
+        action=episodes.action[row],
         reward=reward,
         achieved_goal_next=achieved_next,
         is_relabelled=relabel,
         episode=ep,
         t=t,
+        terminal=episodes.terminated[ep] & (t + 1 == episodes.lengths[ep]),
     )
+
+
+def _draw(
+    episodes: EpisodeRows, batch_size: int, rng: np.random.Generator, fixed: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    """(episode, t) of uniformly drawn transitions. Fixed length: an episode, then a step, as Baselines;
+    else a transition among all stored ones, so that long episodes are drawn as often as their steps."""
+    if fixed:
+        return rng.integers(0, episodes.n_episodes, size=batch_size), rng.integers(0, episodes.horizon, size=batch_size)
+    ends = np.cumsum(episodes.lengths)
+    k = rng.integers(0, int(ends[-1]), size=batch_size)
+    ep = np.searchsorted(ends, k, side="right")
+    return ep, k - (ends[ep] - episodes.lengths[ep])
 
 
 def concat_transitions(parts: list[Transitions]) -> Transitions:

@@ -17,7 +17,7 @@ import dataclasses
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from torch import nn
@@ -50,6 +50,60 @@ class TensorBatch:
     action: torch.Tensor
     reward: torch.Tensor
     is_demo: torch.Tensor | None = None  # bool (batch,): rows from the demo buffer
+    terminal: torch.Tensor | None = None  # float (batch,): 1 where the env terminated after the transition
+
+
+def behaviour_cloning(
+    demos: DemoConfig,
+    workers: int,
+    rl_loss: torch.Tensor,
+    policy_action: torch.Tensor,
+    demo_action: torch.Tensor,
+    mask: torch.Tensor | None,
+) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """rl_weight x RL loss + bc_weight x BC, BC summed over the demo rows (where ``mask``) and divided by
+    ``workers``: each worker's sum over its own demo rows, the workers' losses averaged."""
+    bc = losses.bc_loss(policy_action, demo_action, mask) / workers
+    total = demos.rl_weight * rl_loss + demos.bc_weight * bc
+    passed = mask.float().mean() if mask is not None else torch.ones((), device=bc.device)
+    return total, {"demo/bc_loss": bc.detach(), "demo/q_filter_pass": passed}
+
+
+class Learns(Protocol):
+    """What the trainer needs of a learner (DDPG / TD3 here, SAC / TQC in :mod:`herkit.sac`)."""
+
+    generator: torch.Generator
+    updates: int
+
+    @property
+    def actor(self) -> Actor: ...
+
+    def update(self, batch: TensorBatch) -> dict[str, torch.Tensor]: ...
+
+    def update_targets(self) -> None: ...
+
+    def networks_parameters(self) -> list[nn.Parameter]: ...
+
+    def state_dict(self) -> dict[str, Any]: ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None: ...
+
+
+def make_learner(
+    spec: EnvSpec,
+    config: AgentConfig,
+    device: torch.device,
+    seed: int,
+    grad_hook: Callable[[list[nn.Parameter]], None] | None = None,
+    demos: DemoConfig | None = None,
+    workers: int = 1,
+) -> Learns:
+    """The learner of ``config.algo``: this module's for DDPG and TD3, :mod:`herkit.sac`'s for SAC and TQC."""
+    if config.algo in ("sac", "tqc"):
+        from herkit.sac import SoftLearner
+
+        return SoftLearner(spec, config, device, seed, grad_hook=grad_hook, demos=demos, workers=workers)
+    return Learner(spec, config, device, seed, grad_hook=grad_hook, demos=demos, workers=workers)
 
 
 class Learner:
@@ -87,8 +141,10 @@ class Learner:
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed + 1)
         self.gamma = float(config.gamma)
-        horizon_return = 1.0 / (1.0 - self.gamma)
-        self.clip_range = (-horizon_return, 0.0) if config.clip_return else None
+        # Returns lie between the discounted sums of the lowest and of the highest reward (Fetch: [-50, 0]).
+        low, high = min(spec.reward_range[0], 0.0), max(spec.reward_range[1], 0.0)
+        horizon = 1.0 / (1.0 - self.gamma)
+        self.clip_range = (low * horizon + 0.0, high * horizon + 0.0) if config.clip_return else None
         self.updates = 0
         bf16 = config.precision in ("bf16", "bf16-hidden")
         self._autocast: Any = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if bf16 else nullcontext
@@ -118,7 +174,7 @@ class Learner:
                 self.generator,
             )
             next_q = self.critic_target(batch.next_inputs, next_action).float()
-        target = losses.critic_target(batch.reward, next_q, self.gamma, self.clip_range)
+        target = losses.critic_target(batch.reward, next_q, self.gamma, self.clip_range, batch.terminal)
         with self._autocast():
             q = self.critic(batch.inputs, batch.action).float()
         critic_loss = losses.critic_loss(q, target)
@@ -158,10 +214,7 @@ class Learner:
             with torch.no_grad(), self._autocast():
                 q_demo = self.critic.q1(batch.inputs[demo], batch.action[demo]).float()
             mask = losses.q_filter_mask(q_demo, q_pi.detach()[demo])
-        bc = losses.bc_loss(action[demo], batch.action[demo], mask) / self.workers
-        total = self.demos.rl_weight * rl_loss + self.demos.bc_weight * bc
-        passed = mask.float().mean() if mask is not None else torch.ones((), device=bc.device)
-        return total, {"demo/bc_loss": bc.detach(), "demo/q_filter_pass": passed}
+        return behaviour_cloning(self.demos, self.workers, rl_loss, action[demo], batch.action[demo], mask)
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, module: nn.Module) -> None:
         optimizer.zero_grad(set_to_none=True)

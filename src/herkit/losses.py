@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
+import torch.nn.functional as F
 
 
 def smoothed_target_action(
@@ -25,13 +28,21 @@ def smoothed_target_action(
 
 
 def critic_target(
-    reward: torch.Tensor, next_q: torch.Tensor, gamma: float, clip_range: tuple[float, float] | None
+    reward: torch.Tensor,
+    next_q: torch.Tensor,
+    gamma: float,
+    clip_range: tuple[float, float] | None,
+    terminal: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """y = clip(r + gamma * min_i Q'_i(s', a'), lo, hi); next_q has shape (n_critics, batch).
+    """y = clip(r + gamma * (1 - terminal) * min_i Q'_i(s', a'), lo, hi); next_q has shape (n_critics, batch).
 
-    Fetch episodes are truncated, never terminated, so there is no done mask.
+    ``terminal`` (1.0 where the env terminated the episode after this transition: nothing to
+    bootstrap from) is None for envs whose episodes are only ever cut off by the time limit (Fetch).
     """
-    y = reward + gamma * next_q.min(dim=0).values
+    bootstrap = next_q.min(dim=0).values
+    if terminal is not None:
+        bootstrap = bootstrap * (1.0 - terminal)
+    y = reward + gamma * bootstrap
     if clip_range is not None:
         y = y.clamp(clip_range[0], clip_range[1])
     return y
@@ -58,3 +69,69 @@ def bc_loss(policy_action: torch.Tensor, demo_action: torch.Tensor, mask: torch.
     if mask is not None:
         per_row = per_row * mask.to(per_row.dtype)
     return per_row.sum()
+
+
+# ------------------------------------------------------------------ SAC and TQC
+def squashed_gaussian(
+    mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """A reparameterised sample a = tanh(mean + std * noise) in [-1, 1] and its log density.
+
+    log pi(a) = sum_i [log N(u_i; mean_i, std_i) - log(1 - tanh(u_i)^2)], the change of variables of
+    the tanh, with log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2 u)) (exact and stable for large |u|).
+    The density is of the action in [-1, 1], before any scaling by max_action (as SB3's).
+    """
+    u = mean + log_std.exp() * noise
+    gaussian = -0.5 * noise.square() - log_std - 0.5 * math.log(2.0 * math.pi)
+    squash = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+    return torch.tanh(u), (gaussian - squash).sum(dim=-1)
+
+
+def soft_critic_target(
+    reward: torch.Tensor,
+    next_value: torch.Tensor,
+    next_log_prob: torch.Tensor,
+    alpha: torch.Tensor | float,
+    gamma: float,
+    clip_range: tuple[float, float] | None,
+    terminal: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """y = clip(r + gamma * (1 - terminal) * (V'(s') - alpha * log pi(a'|s')), lo, hi).
+
+    ``next_value``: (batch,) for SAC (the min of the target critics at a' ~ pi(s')), or (batch, K) for
+    TQC (its truncated target quantiles); the entropy term and the reward broadcast over K.
+    """
+    soft = next_value - alpha * (next_log_prob if next_value.dim() == 1 else next_log_prob.unsqueeze(-1))
+    if terminal is not None:
+        soft = soft * (1.0 - (terminal if soft.dim() == 1 else terminal.unsqueeze(-1)))
+    y = (reward if soft.dim() == 1 else reward.unsqueeze(-1)) + gamma * soft
+    if clip_range is not None:
+        y = y.clamp(clip_range[0], clip_range[1])
+    return y
+
+
+def temperature_loss(log_alpha: torch.Tensor, log_prob: torch.Tensor, target_entropy: float) -> torch.Tensor:
+    """-mean(log alpha * (log pi + target entropy)): alpha rises while the policy's entropy
+    (-log pi) is below the target, and falls while it is above (SAC's automatic temperature)."""
+    return -(log_alpha * (log_prob.detach() + target_entropy)).mean()
+
+
+def truncated_quantiles(next_quantiles: torch.Tensor, drop_per_critic: int) -> torch.Tensor:
+    """TQC's target atoms: all critics' quantiles (n, batch, M) pooled per transition and sorted, less
+    the ``drop_per_critic x n`` largest: shape (batch, n (M - drop_per_critic))."""
+    n, batch, m = next_quantiles.shape
+    pooled = next_quantiles.permute(1, 0, 2).reshape(batch, n * m)
+    return pooled.sort(dim=-1).values[:, : n * (m - drop_per_critic)]
+
+
+def quantile_huber_loss(quantiles: torch.Tensor, targets: torch.Tensor, kappa: float = 1.0) -> torch.Tensor:
+    """The quantile regression loss of ``quantiles`` (n, batch, M) at the fractions tau_m = (m + 1/2) / M
+    against every target atom (batch, K): mean over critics, transitions, m and atoms of
+    |tau_m - 1{delta < 0}| * huber_kappa(delta), delta = target - quantile."""
+    m = quantiles.shape[-1]
+    delta = targets[None, :, None, :] - quantiles[..., None]  # (n, batch, M, K)
+    abs_delta = delta.abs()
+    huber = torch.where(abs_delta <= kappa, 0.5 * delta.square(), kappa * (abs_delta - 0.5 * kappa))
+    tau = (torch.arange(m, device=quantiles.device, dtype=quantiles.dtype) + 0.5) / m
+    weight = (tau[None, None, :, None] - (delta.detach() < 0).to(quantiles.dtype)).abs()
+    return (weight * huber).mean()

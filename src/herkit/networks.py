@@ -24,27 +24,31 @@ def _fp32(x: torch.Tensor) -> tuple[torch.Tensor, torch.autocast]:
 
 
 class Actor(nn.Module):
-    """pi(input) = max_action * tanh(MLP(input))."""
+    """pi(input) = max_action * tanh(MLP(input)): the deterministic policy of DDPG and TD3."""
 
-    def __init__(self, in_dim: int, action_dim: int, hidden_size: int, hidden_layers: int, max_action: float) -> None:
+    def __init__(
+        self, in_dim: int, action_dim: int, hidden_size: int, hidden_layers: int, max_action: float, outputs: int = 1
+    ) -> None:
+        """``outputs``: values per action dimension the MLP produces (a Gaussian actor: mean and log std)."""
         super().__init__()
         layers: list[nn.Module] = []
         width = in_dim
         for _ in range(hidden_layers):
             layers += [nn.Linear(width, hidden_size), nn.ReLU()]
             width = hidden_size
-        layers.append(nn.Linear(width, action_dim))
+        layers.append(nn.Linear(width, outputs * action_dim))
         self.net = nn.Sequential(*layers)
-        self.max_action = max_action
+        self.max_action, self.action_dim = max_action, action_dim
         self.fp32_ends = False
         for m in self.net:
             if isinstance(m, nn.Linear):
                 nn.init.xavier_uniform_(m.weight)
                 nn.init.zeros_(m.bias)
 
-    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+    def raw(self, inputs: torch.Tensor) -> torch.Tensor:
+        """The MLP's output, before any squashing."""
         if not (self.fp32_ends and torch.is_autocast_enabled(inputs.device.type)):
-            return self.max_action * torch.tanh(self.net(inputs))
+            return self.net(inputs)
         first, *middle, last = self.net
         x, fp32 = _fp32(inputs)
         with fp32:
@@ -53,7 +57,29 @@ class Actor(nn.Module):
             x = m(x)
         x, fp32 = _fp32(x)
         with fp32:
-            return self.max_action * torch.tanh(last(x))
+            return last(x)
+
+    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+        return self.max_action * torch.tanh(self.raw(inputs))
+
+
+LOG_STD_RANGE = (-20.0, 2.0)  # as SB3's SAC
+
+
+class GaussianActor(Actor):
+    """The tanh-squashed Gaussian policy of SAC and TQC: the MLP gives the mean and log std of u,
+    the action is max_action * tanh(u); ``forward`` is the deterministic action max_action * tanh(mean)."""
+
+    def __init__(self, in_dim: int, action_dim: int, hidden_size: int, hidden_layers: int, max_action: float) -> None:
+        super().__init__(in_dim, action_dim, hidden_size, hidden_layers, max_action, outputs=2)
+
+    def distribution(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(mean, log std) of the pre-squash Gaussian, log std clamped to LOG_STD_RANGE."""
+        mean, log_std = self.raw(inputs).float().chunk(2, dim=-1)
+        return mean, log_std.clamp(*LOG_STD_RANGE)
+
+    def forward(self, inputs: torch.Tensor) -> torch.Tensor:
+        return self.max_action * torch.tanh(self.distribution(inputs)[0])
 
 
 class EnsembleLinear(nn.Module):
@@ -70,17 +96,25 @@ class EnsembleLinear(nn.Module):
 
 
 class Critics(nn.Module):
-    """``n`` critics Q_i(input, action / max_action); forward returns shape (n, batch)."""
+    """``n`` critics Q_i(input, action / max_action); forward returns shape (n, batch), or (n, batch,
+    outputs) with several outputs per critic (TQC's quantiles)."""
 
     def __init__(
-        self, in_dim: int, action_dim: int, hidden_size: int, hidden_layers: int, max_action: float, n: int
+        self,
+        in_dim: int,
+        action_dim: int,
+        hidden_size: int,
+        hidden_layers: int,
+        max_action: float,
+        n: int,
+        outputs: int = 1,
     ) -> None:
         super().__init__()
-        self.n, self.max_action = n, max_action
+        self.n, self.max_action, self.outputs = n, max_action, outputs
         self.fp32_ends = False
         widths = [in_dim + action_dim] + [hidden_size] * hidden_layers
         self.hidden = nn.ModuleList(EnsembleLinear(n, a, b) for a, b in zip(widths[:-1], widths[1:], strict=True))
-        self.head = EnsembleLinear(n, hidden_size, 1)
+        self.head = EnsembleLinear(n, hidden_size, outputs)
 
     def forward(self, inputs: torch.Tensor, action: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
         x = torch.cat([inputs, action / self.max_action], dim=-1)
@@ -89,7 +123,7 @@ class Critics(nn.Module):
         if not (self.fp32_ends and torch.is_autocast_enabled(x.device.type)):
             for layer in self.hidden:
                 x = torch.relu(layer(x, members))
-            return self.head(x, members).squeeze(-1)
+            return self._out(self.head(x, members))
         first, *middle = self.hidden
         x, fp32 = _fp32(x)
         with fp32:
@@ -98,7 +132,10 @@ class Critics(nn.Module):
             x = torch.relu(layer(x, members))
         x, fp32 = _fp32(x)
         with fp32:
-            return self.head(x, members).squeeze(-1)
+            return self._out(self.head(x, members))
+
+    def _out(self, y: torch.Tensor) -> torch.Tensor:
+        return y.squeeze(-1) if self.outputs == 1 else y
 
     def q1(self, inputs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         """The first critic only, shape (batch,): what the actor maximises (as in TD3)."""

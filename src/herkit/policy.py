@@ -11,11 +11,16 @@ from typing import Any
 import numpy as np
 import torch
 
-from herkit.networks import Actor
+from herkit.networks import Actor, GaussianActor
 from herkit.normalizer import InputNormalizer
 from herkit.spec import EnvSpec
 
 SINGLE_THREAD_BATCH = 64  # batches up to this size act on one torch thread
+
+
+def _numpy(out: Any) -> Any:
+    """Actions as float32 numpy (a tuple of tensors, as a Gaussian actor's distribution, stays tensors)."""
+    return out if isinstance(out, tuple) else out.float().cpu().numpy()
 
 
 class Policy:
@@ -35,16 +40,29 @@ class Policy:
     @torch.no_grad()
     def act(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
         """Batched deterministic actions for raw (obs, goal) arrays of shape (batch, dim)."""
+        return self._run(self.actor, obs, goal)
+
+    @torch.no_grad()
+    def sample(self, obs: np.ndarray, goal: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Batched actions sampled from a stochastic (SAC / TQC) policy, the noise drawn from ``rng``."""
+        if not isinstance(self.actor, GaussianActor):
+            raise TypeError("sample() needs a stochastic policy (sac, tqc); DDPG and TD3 explore with noise")
+        actor = self.actor
+        mean, log_std = (x.cpu().numpy().astype(np.float64) for x in self._run(actor.distribution, obs, goal))
+        u = mean + np.exp(log_std) * rng.standard_normal(mean.shape)
+        return (actor.max_action * np.tanh(u)).astype(np.float32)
+
+    def _run(self, fn: Any, obs: np.ndarray, goal: np.ndarray) -> Any:
         inputs = torch.from_numpy(self.normalizer(obs, goal)).to(self.device)
         if self.device.type != "cpu" or inputs.shape[0] > SINGLE_THREAD_BATCH:
-            return self.actor(inputs).float().cpu().numpy()
+            return _numpy(fn(inputs))
         # A few rows: splitting them over torch's threads costs more than it saves (1 ms per call
         # with 4 envs on 2 busy cores, 8 ms when another process holds a core; 0.07 ms on one
         # thread). The result is bitwise the same: no reduction is split across threads.
         threads = torch.get_num_threads()
         torch.set_num_threads(1)
         try:
-            return self.actor(inputs).float().numpy()
+            return _numpy(fn(inputs))
         finally:
             torch.set_num_threads(threads)
 
@@ -66,6 +84,7 @@ class Policy:
             "spec": dataclasses.asdict(self.spec),
             "hidden_size": self.actor.net[0].out_features,
             "hidden_layers": (len(self.actor.net) - 1) // 2,
+            "actor_kind": "gaussian" if isinstance(self.actor, GaussianActor) else "deterministic",
             "clip_obs": self.normalizer.clip_obs,
             "norm_eps": self.normalizer.obs.eps,
             "clip_norm": self.normalizer.obs.clip,
@@ -77,7 +96,8 @@ class Policy:
     def from_state_dict(cls, state: Mapping[str, Any], device: torch.device | str = "cpu") -> Policy:
         spec = EnvSpec(**state["spec"])
         device = torch.device(device)
-        actor = Actor(
+        kind = GaussianActor if state.get("actor_kind") == "gaussian" else Actor
+        actor = kind(
             spec.obs_dim + spec.goal_dim,
             spec.action_dim,
             int(state["hidden_size"]),

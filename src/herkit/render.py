@@ -50,7 +50,7 @@ def render_episodes(policy: Policy, episodes: int, seed: int = 0) -> tuple[list[
 
     backend = os.environ.setdefault("MUJOCO_GL", "egl")
     camera = {"default_camera_config": FETCH_CAMERA} if policy.env_id.startswith("Fetch") else {}
-    env = make_env(policy.env_id, render_mode="rgb_array", fast_obs=True, **camera)
+    env = make_env(policy.env_id, {**policy.spec.env_kwargs, **camera}, render_mode="rgb_array", fast_obs=True)
     rng = np.random.default_rng([seed, 0xF11A])
     frames: list[np.ndarray] = []
     outcomes: list[bool] = []

@@ -21,7 +21,8 @@ from herkit.errors import FaultError
 from herkit.timing import Timers
 
 Seeds = Sequence[int] | np.ndarray
-StepResult = tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]
+# obs, reward, terminated, truncated, is_success: one row per env
+StepResult = tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 ActFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -40,26 +41,37 @@ class Stepper(Protocol):
 
     def reset(self, seeds: Seeds) -> dict[str, np.ndarray]: ...
 
-    def step(self, actions: np.ndarray) -> StepResult: ...
+    def step(self, actions: np.ndarray, active: np.ndarray | None = None) -> StepResult: ...
 
 
 class _Envs:
     """A list of envs stepped in this process."""
 
-    def __init__(self, env_id: str, n: int, fast_obs: bool) -> None:
-        self.envs = [make_env(env_id, fast_obs=fast_obs) for _ in range(n)]
+    def __init__(self, env_id: str, n: int, fast_obs: bool, kwargs: dict[str, Any]) -> None:
+        self.envs = [make_env(env_id, kwargs, fast_obs=fast_obs) for _ in range(n)]
         self.n_envs = n
+        self._last: list[tuple[Any, ...]] = []  # each env's last step, repeated while it is not stepped
 
     def reset(self, seeds: Seeds) -> dict[str, np.ndarray]:
         return _stack([env.reset(seed=int(s))[0] for env, s in zip(self.envs, seeds, strict=True)])
 
-    def step(self, actions: np.ndarray) -> StepResult:
-        results = [env.step(a) for env, a in zip(self.envs, actions, strict=True)]
+    def step(self, actions: np.ndarray, active: np.ndarray | None = None) -> StepResult:
+        """Step the envs; with ``active``, only those (an env whose episode ended is not stepped again:
+        its row repeats its last observation, with reward 0)."""
+        if active is None:
+            results = [env.step(a) for env, a in zip(self.envs, actions, strict=True)]
+        else:
+            results = [
+                env.step(a) if on else self._last[i]
+                for i, (env, a, on) in enumerate(zip(self.envs, actions, active, strict=True))
+            ]
+        self._last = [(r[0], 0.0, False, False, r[4]) for r in results]
         obs = _stack([r[0] for r in results])
         reward = np.asarray([r[1] for r in results], np.float32)
         terminated = np.asarray([r[2] for r in results], bool)
+        truncated = np.asarray([r[3] for r in results], bool)
         success = np.asarray([float(r[4].get("is_success", 0.0)) for r in results], np.float32)
-        return obs, reward, terminated, success
+        return obs, reward, terminated, truncated, success
 
     def close(self) -> None:
         for env in self.envs:
@@ -88,14 +100,16 @@ def _collect_in_worker(envs: _Envs, cache: dict[str, Any], data: tuple[Any, ...]
     policy = cache["policy"]
     policy.actor.load_state_dict(policy_state["actor"])
     policy.normalizer.load_state_dict(policy_state["normalizer"])
-    return run_episodes(envs, cache["spec"], policy.act, seeds, exploration, np.random.default_rng(explore_seed))
+    rng = np.random.default_rng(explore_seed)
+    act, noise = behaviour(policy, exploration, rng)
+    return run_episodes(envs, cache["spec"], act, seeds, noise, rng)
 
 
-def _worker_main(conn: Connection, env_id: str, n: int, fast_obs: bool) -> None:
+def _worker_main(conn: Connection, env_id: str, n: int, fast_obs: bool, kwargs: dict[str, Any]) -> None:
     # Ctrl-C goes to the whole process group; the parent decides what to do.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        envs = _Envs(env_id, n, fast_obs)
+        envs = _Envs(env_id, n, fast_obs, kwargs)  # a MODULE:ID env imports its module here too
         cache: dict[str, Any] = {}
         conn.send(("ok", None))
         while True:
@@ -103,7 +117,7 @@ def _worker_main(conn: Connection, env_id: str, n: int, fast_obs: bool) -> None:
             if cmd == "reset":
                 conn.send(("ok", envs.reset(data)))
             elif cmd == "step":
-                conn.send(("ok", envs.step(data)))
+                conn.send(("ok", envs.step(*data)))
             elif cmd == "collect":
                 conn.send(("ok", _collect_in_worker(envs, cache, data)))
             elif cmd == "close":
@@ -120,14 +134,21 @@ class EnvPool:
     """``n_envs`` envs, stepped in this process or split over ``processes`` workers."""
 
     def __init__(
-        self, env_id: str, n_envs: int, processes: int = 0, timeout_s: float = 120.0, fast_obs: bool = True
+        self,
+        env_id: str,
+        n_envs: int,
+        processes: int = 0,
+        timeout_s: float = 120.0,
+        fast_obs: bool = True,
+        kwargs: dict[str, Any] | None = None,
     ) -> None:
+        """``kwargs``: the env's gym.make keyword arguments."""
         self.env_id, self.n_envs, self.timeout_s = env_id, n_envs, timeout_s
         self.local: _Envs | None = None
         self.procs: list[mp.process.BaseProcess] = []
         self.conns: list[Connection] = []
         if processes <= 0:
-            self.local = _Envs(env_id, n_envs, fast_obs)
+            self.local = _Envs(env_id, n_envs, fast_obs, dict(kwargs or {}))
             self.splits = [n_envs]
             return
         processes = min(processes, n_envs)
@@ -135,7 +156,7 @@ class EnvPool:
         ctx = mp.get_context("spawn")  # no fork of a process holding torch threads
         for n in self.splits:
             parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker_main, args=(child, env_id, n, fast_obs), daemon=True)
+            proc = ctx.Process(target=_worker_main, args=(child, env_id, n, fast_obs, dict(kwargs or {})), daemon=True)
             proc.start()
             child.close()
             self.procs.append(proc)
@@ -162,17 +183,24 @@ class EnvPool:
         how = f"killed by signal {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
         raise WorkerError(f"rollout worker {i} (pid {proc.pid}) died ({how})")
 
-    def _broadcast(self, cmd: str, data: Sequence[Any] | np.ndarray) -> list[Any]:
+    def _broadcast(self, cmd: str, data: Sequence[Any] | np.ndarray, parts: int = 1) -> list[Any]:
+        """Send each worker its envs' share of ``data`` (of each of ``parts`` sequences if more than one)."""
         offsets = np.cumsum([0, *self.splits])
         for i, conn in enumerate(self.conns):
+            share = slice(offsets[i], offsets[i + 1])
+            message = data[share] if parts == 1 else tuple(None if d is None else d[share] for d in data)
             try:
-                conn.send((cmd, data[offsets[i] : offsets[i + 1]]))
+                conn.send((cmd, message))
             except (BrokenPipeError, ConnectionResetError):
                 pass  # _receive names the dead worker
         return [self._receive(i) for i in range(len(self.conns))]
 
     def collect_start(
-        self, policy_state: dict[str, Any], seeds: np.ndarray, explore_seeds: np.ndarray, exploration: Exploration
+        self,
+        policy_state: dict[str, Any],
+        seeds: np.ndarray,
+        explore_seeds: np.ndarray,
+        exploration: Exploration | PolicySampling,
     ) -> None:
         """Start one exploring episode per env in the workers, acting with ``policy_state``; returns at once."""
         if not self.conns:
@@ -204,12 +232,12 @@ class EnvPool:
         parts = self._broadcast("reset", list(seeds))
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
-    def step(self, actions: np.ndarray) -> StepResult:
+    def step(self, actions: np.ndarray, active: np.ndarray | None = None) -> StepResult:
         if self.local is not None:
-            return self.local.step(actions)
-        parts = self._broadcast("step", actions)
+            return self.local.step(actions, active)
+        parts = self._broadcast("step", (actions, active), parts=2)
         obs = {k: np.concatenate([p[0][k] for p in parts]) for k in parts[0][0]}
-        return obs, *(np.concatenate([p[j] for p in parts]) for j in (1, 2, 3))  # type: ignore[return-value]
+        return obs, *(np.concatenate([p[j] for p in parts]) for j in (1, 2, 3, 4))  # type: ignore[return-value]
 
     def close(self) -> None:
         if self.local is not None:
@@ -264,11 +292,27 @@ class Exploration:
 
 
 @dataclass(frozen=True)
+class PolicySampling:
+    """SAC's and TQC's behaviour policy: actions sampled from the policy itself (no added noise)."""
+
+
+def behaviour(
+    policy: Any, exploration: Exploration | PolicySampling, rng: np.random.Generator
+) -> tuple[ActFn, Exploration | None]:
+    """The act function and the noise (if any) that explore with ``policy``: its deterministic action
+    plus Baselines' noise (DDPG, TD3), or a sample of its own distribution drawn from ``rng`` (SAC, TQC)."""
+    if isinstance(exploration, PolicySampling):
+        return (lambda obs, goal: policy.sample(obs, goal, rng)), None
+    return policy.act, exploration
+
+
+@dataclass(frozen=True)
 class EpisodeBatch:
-    """Episodes in the time-index convention of :mod:`herkit.her`, plus outcomes."""
+    """Episodes in the time-index convention of :mod:`herkit.her` (arrays padded to the time limit,
+    with ``lengths`` and ``terminated`` per episode), plus outcomes."""
 
     episodes: dict[str, np.ndarray]
-    success: np.ndarray  # is_success at the last step
+    success: np.ndarray  # is_success at each episode's last step
     returns: np.ndarray  # undiscounted sum of env rewards
 
 
@@ -282,9 +326,12 @@ def run_episodes(
     on_step: Callable[[dict[str, np.ndarray]], None] | None = None,
     timers: Timers | None = None,
 ) -> EpisodeBatch:
-    """Run one episode in every env of the pool, ``spec.horizon`` steps each.
+    """Run one episode in every env of the pool, up to ``spec.horizon`` steps each.
 
-    ``timers`` (optional) accumulates seconds under "env" (reset, step) and "policy".
+    An episode that the env ends early (terminated, or truncated by the env itself) keeps its own
+    length: ``episodes["lengths"]``; ``episodes["terminated"]`` says whether the env terminated it.
+    Its rows after its end repeat its last observation. ``timers`` (optional) accumulates seconds
+    under "env" (reset, step) and "policy".
     """
     timers = timers if timers is not None else Timers()
     n, horizon = pool.n_envs, spec.horizon
@@ -293,11 +340,14 @@ def run_episodes(
     desired = np.empty((n, horizon, spec.goal_dim), np.float32)
     actions = np.empty((n, horizon, spec.action_dim), np.float32)
     returns = np.zeros(n, np.float32)
+    lengths = np.full(n, horizon, np.int64)
+    ended = np.zeros(n, bool)
+    terminated_at_end = np.zeros(n, bool)
+    final_success = np.zeros(n, np.float32)
     with timers("env"):
         o = pool.reset(seeds)
     obs[:, 0], achieved[:, 0] = o["observation"], o["achieved_goal"]
-    success = np.zeros(n, np.float32)
-    terminated: np.ndarray
+    active: np.ndarray | None = None  # all envs step until one ends early (never, for Fetch)
     for t in range(horizon):
         desired[:, t] = o["desired_goal"]
         with timers("policy"):
@@ -307,17 +357,26 @@ def run_episodes(
                 a = exploration(a, rng)
         actions[:, t] = a
         with timers("env"):
-            o, reward, terminated, success = pool.step(a)
-        if terminated.any() and t < horizon - 1:
-            raise RuntimeError(
-                f"{spec.env_id} terminated an episode at step {t + 1} of {horizon}; herkit needs fixed-length episodes"
-            )
+            o, reward, terminated, truncated, success = pool.step(a, active)
         obs[:, t + 1], achieved[:, t + 1] = o["observation"], o["achieved_goal"]
-        returns += reward
+        running = ~ended
+        returns += np.where(running, reward, 0.0).astype(np.float32)
+        final_success = np.where(running, success, final_success).astype(np.float32)
         if on_step is not None:
             on_step(o)
-    episodes = {"obs": obs, "achieved_goal": achieved, "desired_goal": desired, "action": actions}
-    return EpisodeBatch(episodes=episodes, success=success, returns=returns)
+        stop = running & (terminated | truncated) if t < horizon - 1 else np.zeros(n, bool)
+        if stop.any():
+            lengths[stop], terminated_at_end[stop] = t + 1, terminated[stop]
+            ended |= stop
+            active = ~ended
+            if ended.all():
+                obs[:, t + 2 :], achieved[:, t + 2 :] = obs[:, t + 1 : t + 2], achieved[:, t + 1 : t + 2]
+                desired[:, t + 1 :], actions[:, t + 1 :] = desired[:, t : t + 1], 0.0
+                break
+    terminated_at_end |= ~ended & terminated  # ended by the env exactly at the time limit
+    episodes: dict[str, np.ndarray] = {"obs": obs, "achieved_goal": achieved, "desired_goal": desired}
+    episodes.update(action=actions, lengths=lengths, terminated=terminated_at_end)
+    return EpisodeBatch(episodes=episodes, success=final_success, returns=returns)
 
 
 def run_many(

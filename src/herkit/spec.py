@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -14,11 +14,13 @@ RewardFn = Callable[[np.ndarray, np.ndarray, Any], np.ndarray]
 
 @dataclass(frozen=True)
 class EnvSpec:
-    """Dimensions, action bound and episode length of a goal env."""
+    """Dimensions, action bound and episode length of a goal env, and how to make it (id and kwargs)."""
 
     env_id: str
     obs_dim: int
     goal_dim: int
     action_dim: int
     max_action: float
-    horizon: int
+    horizon: int  # the time limit: the longest an episode may be
+    env_kwargs: dict[str, Any] = field(default_factory=dict)  # gym.make keyword arguments
+    reward_range: tuple[float, float] = (-1.0, 0.0)  # per-step reward bounds: Fetch's failure and success

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from herkit.config import ConfigError, flatten, make_config
+from herkit.config import ConfigError, flatten, make_config, toml_value
 from herkit.errors import HerkitError
 from herkit.logger import read_progress
 from herkit.machine import available_cores
@@ -128,7 +128,7 @@ def _targets(settings: dict[str, Any]) -> tuple[int, float | None]:
 
 def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Callable[[str], None] = print) -> Sweep:
     """Parse and check a spec: every env exists, every setting is known, demo dependencies are acyclic."""
-    from herkit.envs import FETCH_IDS, register_envs
+    from herkit.envs import EnvError, check_env_id
 
     spec = _read_spec(path)
     head = spec.get("sweep", {})
@@ -140,12 +140,11 @@ def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Call
         raise SweepError(f"{path}: [sweep] needs envs = [...]")
     if not variants:
         raise SweepError(f"{path}: no [variants.NAME] tables")
-    register_envs()
-    import gymnasium as gym
-
     for env in envs:
-        if env not in gym.registry:
-            raise SweepError(f"{path}: unknown env id {env!r}; the Fetch tasks are {', '.join(FETCH_IDS)}")
+        try:
+            check_env_id(env)
+        except EnvError as exc:
+            raise SweepError(f"{path}: {exc}") from None
     defaults = flatten(spec.get("defaults", {}), source=str(path))
     teachers = {name: v.get("demos_from") for name, v in variants.items() if v.get("demos_from")}
     for name, teacher in teachers.items():
@@ -197,7 +196,7 @@ def _command(run: SweepRun, threads: int) -> list[str]:
             str(threads),
         ]
     config = run.out / "sweep_config.toml"
-    lines = [f"{k} = {json.dumps(v)}" for k, v in run.settings.items() if v is not None]
+    lines = [f"{k} = {toml_value(v)}" for k, v in run.settings.items() if v is not None]
     config.write_text("\n".join(lines) + "\n")
     return [*base, "--config", str(config), "--out", str(run.out), "--threads", str(threads)]
 

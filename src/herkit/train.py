@@ -39,13 +39,13 @@ from herkit.config import Config, ConfigError, resolve
 from herkit.distributed import SINGLE, World
 from herkit.envs import probe
 from herkit.errors import TrainingError
-from herkit.learner import Learner
+from herkit.learner import make_learner
 from herkit.logger import TensorBoard, summary_line, write_progress
 from herkit.machine import available_cores, resolve_device
 from herkit.normalizer import InputNormalizer
 from herkit.policy import Policy
 from herkit.replay import ReplayBuffer
-from herkit.rollout import EnvPool, Exploration, WorkerError, default_rollout_processes, run_many
+from herkit.rollout import EnvPool, Exploration, PolicySampling, WorkerError, default_rollout_processes, run_many
 from herkit.rundir import RunDir
 from herkit.signals import Interrupted, StopRequest
 from herkit.state import Checkpoints
@@ -107,7 +107,7 @@ class Trainer:
         echo: Callable[[str], None] = print,
         world: World = SINGLE,
     ) -> None:
-        self.spec, self.reward_fn = probe(config.env.env_id)
+        self.spec, self.reward_fn = probe(config.env.env_id, config.env.env_kwargs)
         self.config = cfg = resolve(config, self.spec.horizon)
         t = cfg.train
         self.world, self.paths = world, RunDir(run_dir)
@@ -132,10 +132,11 @@ class Trainer:
         if cfg.demos.dataset:
             self.demo_set = demos.load(cfg.demos.dataset, cfg.demos.allow_pickle, self.spec.env_id, self.reward_fn)
             demos.check(self.demo_set, self.spec, source=f"demos {cfg.demos.dataset}")
-            demo_buffer = ReplayBuffer(self.spec, self.demo_set.n_transitions)
+            lengths = self.demo_set.lengths
+            demo_buffer = ReplayBuffer(self.spec, int(lengths.sum()), rows=int((lengths + 1).sum()))
             demo_buffer.store(self.demo_set.episodes, np.random.default_rng(0))
             self.echo(f"demos: {self.demo_set.summary()}")
-        self.learner = Learner(
+        self.learner = make_learner(
             self.spec,
             cfg.agent,
             self.device,
@@ -164,7 +165,11 @@ class Trainer:
             demo_her=cfg.demos.demo_her,
             reduce=distributed.all_sum if world.size > 1 else None,
         )
-        self.exploration = Exploration(t.noise_eps, t.random_eps, self.spec.max_action)
+        self.exploration: Exploration | PolicySampling = (
+            PolicySampling()
+            if a.algo in ("sac", "tqc")
+            else Exploration(t.noise_eps, t.random_eps, self.spec.max_action)
+        )
         self.checkpoints = Checkpoints(self.paths, world, t.save_buffer)
         self.progress = Progress()
         self.accumulator = EpochAccumulator()
@@ -257,7 +262,8 @@ class Trainer:
         batch = collector.collect(start_next=self.progress.cycle + 1 < t.cycles)
         with self.timers("sample"):
             self.batches.store(batch.episodes)
-        self.progress.env_steps += collector.pool.n_envs * self.spec.horizon * self.world.size
+        steps = int(batch.episodes["lengths"].sum())  # episodes may end before the time limit
+        self.progress.env_steps += int(distributed.all_sum(np.array([steps]))[0]) if self.world.size > 1 else steps
         self.accumulator.add({"train/success_rate": float(batch.success.mean(dtype=np.float64))})
         for _ in range(t.batches_per_cycle):
             with self.timers("sample"):
@@ -331,13 +337,16 @@ class Trainer:
             "q/mean": acc.mean("q/mean"),
             "buffer/episodes": len(self.buffer),
         }
+        for key in ("ent/alpha", "ent/entropy"):  # sac, tqc
+            if key in acc.counts:
+                row[key] = acc.mean(key)
         if self.demo_set is not None:
             row["demo/bc_loss"] = acc.mean("demo/bc_loss")
             row["demo/q_filter_pass"] = acc.mean("demo/q_filter_pass")
         if self.recorder is not None:
             row["demos/recorded"] = self.recorder.n_episodes
         if self.world.size > 1:  # the run's numbers, not rank 0's: means (and the buffer total) over ranks
-            names: tuple[str, ...] = ("train/success_rate", "loss/critic", "loss/actor", "q/mean")
+            names: tuple[str, ...] = ("train/success_rate", "loss/critic", "loss/actor", "q/mean", "ent/entropy")
             keys = [k for k in (*names, "demo/bc_loss", "demo/q_filter_pass") if k in row]
             values = distributed.all_sum(np.array([row[k] for k in keys] + [row["buffer/episodes"]]))
             row.update({k: float(v) / self.world.size for k, v in zip(keys, values[:-1], strict=True)})
@@ -364,6 +373,7 @@ class Trainer:
                 self.local_workers * t.rollouts_per_worker,
                 processes=processes,
                 fast_obs=self.config.env.fetch_fast_obs,
+                kwargs=self.spec.env_kwargs,
             ) as pool:
                 collector = Collector(
                     pool, self.spec, self.policy, self.exploration, self.rngs, t.overlap_rollouts, self.timers

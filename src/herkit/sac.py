@@ -1,0 +1,211 @@
+"""The soft actor-critic learners: SAC (Haarnoja et al. 2018) and TQC (Kuznetsov et al. 2020).
+
+TQC is SAC with distributional critics: each of ``n_critics`` critics predicts ``n_quantiles``
+quantiles of the return; the target pools every critic's quantiles at (s', a' ~ pi(s')), sorts them
+and drops the ``drop_quantiles x n_critics`` largest (the truncation that controls overestimation);
+the critics regress on the rest with the quantile Huber loss; the actor maximises the mean of all
+quantiles. With HER, everything around the learner is herkit's: Baselines-style workers, the
+normaliser, target clipping (quantile atoms are clipped like SAC's targets), demos with BC and a
+Q-filter, exact resume.
+
+Where herkit differs from SB3's SAC and sb3-contrib's TQC, on purpose:
+
+- targets move by herkit's recipe (Polyak 0.95 once per cycle; ``--target-update actor_step`` for
+  SB3's every step, with 0.995) and critic targets are clipped to the return range (SB3 clips neither);
+- the critic loss is the mean over critics (SB3: half the sum; Adam does not care about the scale);
+- one update does the critic step, then the actor step, then the temperature step with the actor
+  step's log-probabilities (SB3 steps the temperature first);
+- the BC loss (with demos) acts on the deterministic action max_action * tanh(mean), and the Q-filter
+  compares the value the actor maximises (SAC: the min of the critics; TQC: the mean of all quantiles)
+  at the demo action and at that deterministic action.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import math
+from collections.abc import Callable
+from contextlib import nullcontext
+from typing import Any
+
+import torch
+from torch import nn
+
+from herkit import losses
+from herkit.config import AUTO, AgentConfig, DemoConfig
+from herkit.learner import TensorBatch, behaviour_cloning, frozen
+from herkit.networks import Critics, GaussianActor
+from herkit.spec import EnvSpec
+
+
+class SoftLearner:
+    """SAC (``algo = "sac"``) or TQC (``"tqc"``): a tanh-Gaussian actor, critics, their targets and the
+    entropy temperature, and one update step."""
+
+    def __init__(
+        self,
+        spec: EnvSpec,
+        config: AgentConfig,
+        device: torch.device,
+        seed: int,
+        grad_hook: Callable[[list[nn.Parameter]], None] | None = None,
+        demos: DemoConfig | None = None,
+        workers: int = 1,
+    ) -> None:
+        if any(getattr(config, f.name) is AUTO for f in dataclasses.fields(config)):
+            raise ValueError("the learner needs a resolved config (herkit.config.resolve)")
+        self.config, self.spec, self.device = config, spec, device
+        self.demos, self.workers, self.grad_hook = demos, workers, grad_hook
+        self.quantile = config.algo == "tqc"
+        torch.manual_seed(seed)
+        in_dim = spec.obs_dim + spec.goal_dim
+        self.actor = GaussianActor(in_dim, spec.action_dim, config.hidden_size, config.hidden_layers, spec.max_action)
+        self.actor.to(device)
+        self.critic = Critics(
+            in_dim, spec.action_dim, config.hidden_size, config.hidden_layers, spec.max_action, config.n_critics,
+            outputs=config.n_quantiles if self.quantile else 1,
+        ).to(device)  # fmt: skip
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        fused = device.type in ("cpu", "cuda")
+        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=fused)
+        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr, fused=fused)
+        # The temperature: learned (log alpha, as SB3) unless ent_coef fixes it.
+        self.log_alpha = nn.Parameter(torch.full((), math.log(config.init_ent_coef), device=device))
+        self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=config.actor_lr)
+        if config.ent_coef is not None:
+            self.log_alpha.data.fill_(math.log(config.ent_coef) if config.ent_coef > 0 else -math.inf)
+        self.learn_alpha = config.ent_coef is None
+        self.target_entropy = (
+            float(config.target_entropy) if config.target_entropy is not None else -float(spec.action_dim)
+        )
+        self.generator = torch.Generator(device=device)
+        self.generator.manual_seed(seed + 1)
+        self.gamma = float(config.gamma)
+        low, high = min(spec.reward_range[0], 0.0), max(spec.reward_range[1], 0.0)
+        horizon = 1.0 / (1.0 - self.gamma)
+        self.clip_range = (low * horizon + 0.0, high * horizon + 0.0) if config.clip_return else None
+        self.updates = 0
+        bf16 = config.precision in ("bf16", "bf16-hidden")
+        self._autocast: Any = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if bf16 else nullcontext
+        if config.precision == "bf16-hidden":
+            for net in (self.actor, self.critic, self.critic_target):
+                net.fp32_ends = True
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.detach().exp()
+
+    def networks_parameters(self) -> list[nn.Parameter]:
+        """Every network's parameters and the temperature, in a fixed order (broadcast at the start of a run)."""
+        return [*self.actor.parameters(), *self.critic.parameters(), *self.critic_target.parameters(), self.log_alpha]
+
+    def _sample(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(action scaled by max_action, its log density in [-1, 1]) of a ~ pi(inputs), with the learner's generator."""
+        mean, log_std = self.actor.distribution(inputs)
+        noise = torch.randn(mean.shape, generator=self.generator, device=mean.device, dtype=mean.dtype)
+        action, log_prob = losses.squashed_gaussian(mean, log_std, noise)
+        return self.spec.max_action * action, log_prob
+
+    def value(self, inputs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        """What the actor maximises, shape (batch,): SAC the min of the critics, TQC the mean of all quantiles."""
+        q = self.critic(inputs, action).float()
+        return q.mean(dim=(0, 2)) if self.quantile else q.min(dim=0).values
+
+    def update(self, batch: TensorBatch) -> dict[str, torch.Tensor]:
+        """One critic step, an actor step every ``policy_delay`` updates, then (learned) a temperature step.
+
+        Returns detached scalar tensors: loss/critic, q/mean, and on actor steps loss/actor, ent/alpha,
+        ent/entropy (the policy's -log pi, averaged over the batch).
+        """
+        cfg = self.config
+        alpha = self.alpha
+        with torch.no_grad(), self._autocast():
+            next_action, next_log_prob = self._sample(batch.next_inputs)
+            next_q = self.critic_target(batch.next_inputs, next_action).float()
+        if self.quantile:
+            next_value = losses.truncated_quantiles(next_q, cfg.drop_quantiles)
+        else:
+            next_value = next_q.min(dim=0).values
+        target = losses.soft_critic_target(
+            batch.reward, next_value, next_log_prob.float(), alpha, self.gamma, self.clip_range, batch.terminal
+        )
+        with self._autocast():
+            q = self.critic(batch.inputs, batch.action).float()
+        critic_loss = losses.quantile_huber_loss(q, target) if self.quantile else losses.critic_loss(q, target)
+        self._step(self.critic_opt, critic_loss, [*self.critic.parameters()])
+        metrics = {"loss/critic": critic_loss.detach(), "q/mean": q.detach()[0].mean()}
+        self.updates += 1
+        if self.updates % cfg.policy_delay == 0:
+            with self._autocast(), frozen(self.critic):
+                action, log_prob = self._sample(batch.inputs)
+                q_pi = self.value(batch.inputs, action)
+            log_prob = log_prob.float()
+            actor_loss = (alpha * log_prob - q_pi).mean()
+            if cfg.action_l2:
+                actor_loss = actor_loss + cfg.action_l2 * (action.float() / self.spec.max_action).square().mean()
+            if batch.is_demo is not None and self.demos is not None:
+                actor_loss, demo_metrics = self._with_bc(actor_loss, batch)
+                metrics.update(demo_metrics)
+            self._step(self.actor_opt, actor_loss, [*self.actor.parameters()])
+            if self.learn_alpha:
+                self._step(self.alpha_opt, losses.temperature_loss(self.log_alpha, log_prob, self.target_entropy),
+                           [self.log_alpha])  # fmt: skip
+            metrics.update({"loss/actor": actor_loss.detach(), "ent/alpha": alpha, "ent/entropy": -log_prob.mean()})
+            if cfg.target_update == "actor_step":
+                self.update_targets()
+        return metrics
+
+    def _with_bc(self, rl_loss: torch.Tensor, batch: TensorBatch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """BC on the deterministic action of the demo rows; the Q-filter compares the actor's value
+        (min of critics / mean of quantiles) at the demo action and at that action."""
+        assert self.demos is not None and batch.is_demo is not None
+        demo = batch.is_demo
+        with self._autocast():
+            policy_action = self.actor(batch.inputs[demo]).float()
+        mask = None
+        if self.demos.q_filter:
+            with torch.no_grad(), self._autocast():
+                q_demo = self.value(batch.inputs[demo], batch.action[demo])
+                q_policy = self.value(batch.inputs[demo], policy_action)
+            mask = losses.q_filter_mask(q_demo, q_policy)
+        return behaviour_cloning(self.demos, self.workers, rl_loss, policy_action, batch.action[demo], mask)
+
+    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[nn.Parameter]) -> None:
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.grad_hook is not None:
+            self.grad_hook(params)
+        optimizer.step()
+
+    @torch.no_grad()
+    def update_targets(self) -> None:
+        """target <- polyak * target + (1 - polyak) * online, for the critics (SAC has no target actor)."""
+        t_params: list[torch.Tensor] = list(self.critic_target.parameters())
+        o_params: list[torch.Tensor] = list(self.critic.parameters())
+        torch._foreach_lerp_(t_params, o_params, 1.0 - self.config.polyak)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "actor": self.actor.state_dict(),
+            "critic": self.critic.state_dict(),
+            "critic_target": self.critic_target.state_dict(),
+            "actor_opt": self.actor_opt.state_dict(),
+            "critic_opt": self.critic_opt.state_dict(),
+            "log_alpha": self.log_alpha.detach().clone(),
+            "alpha_opt": self.alpha_opt.state_dict(),
+            "generator": self.generator.get_state(),
+            "updates": self.updates,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.critic_target.load_state_dict(state["critic_target"])
+        self.actor_opt.load_state_dict(state["actor_opt"])
+        self.critic_opt.load_state_dict(state["critic_opt"])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        self.alpha_opt.load_state_dict(state["alpha_opt"])
+        self.generator.set_state(state["generator"])
+        self.updates = int(state["updates"])

@@ -1,0 +1,59 @@
+"""Goal envs of a 'user's own package', for the tests: ``--env tests.goal_envs:PointGoal-v0``.
+
+Importing this module registers them, which is what Gymnasium's ``module:EnvId`` syntax relies on.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+
+class PointGoalEnv(gym.Env):
+    """A point on a plane moved by the action; the goal is another point; reward -1 until within reach."""
+
+    def __init__(self, distance_threshold: float = 0.1, terminate_on_success: bool = False, speed: float = 0.3):
+        box = spaces.Box(-np.inf, np.inf, (2,), np.float64)
+        self.observation_space = spaces.Dict({"observation": box, "achieved_goal": box, "desired_goal": box})
+        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.distance_threshold, self.terminate_on_success, self.speed = distance_threshold, terminate_on_success, speed
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
+        return -(distance > self.distance_threshold).astype(np.float32)
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {"observation": self.pos.copy(), "achieved_goal": self.pos.copy(), "desired_goal": self.goal.copy()}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed)
+        self.pos, self.goal = self.np_random.uniform(-1, 1, 2), self.np_random.uniform(-1, 1, 2)
+        return self._obs(), {}
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        self.pos = np.clip(self.pos + self.speed * np.clip(action, -1, 1), -1.5, 1.5)
+        reward = float(self.compute_reward(self.pos, self.goal, None))
+        success = reward == 0.0
+        return self._obs(), reward, self.terminate_on_success and success, False, {"is_success": float(success)}
+
+
+class NotAGoalEnv(gym.Env):
+    """A plain Box observation: herkit must refuse it with one line."""
+
+    observation_space = spaces.Box(-1.0, 1.0, (3,), np.float32)
+    action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[np.ndarray, dict]:
+        return np.zeros(3, np.float32), {}
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        return np.zeros(3, np.float32), 0.0, False, False, {}
+
+
+gym.register("PointGoal-v0", entry_point=PointGoalEnv, max_episode_steps=20)
+gym.register("PointGoalEndsOnSuccess-v0", entry_point=PointGoalEnv, max_episode_steps=20,
+             kwargs={"terminate_on_success": True})  # fmt: skip
+gym.register("NotAGoal-v0", entry_point=NotAGoalEnv, max_episode_steps=20)

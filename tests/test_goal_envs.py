@@ -1,0 +1,139 @@
+"""A user's own goal env through the CLI: Gymnasium's MODULE:ID syntax, env kwargs, and the errors."""
+
+import json
+
+import pytest
+
+from herkit.cli import main
+from herkit.config import ConfigError, describe, load_file, make_config, resolve
+from herkit.envs import EnvError, make_env, probe
+from tests.conftest import run_herkit
+
+SMALL = ("--cycles", "2", "--batches-per-cycle", "5", "--test-rollouts", "2", "--hidden-size", "32",
+         "--buffer-size", "5000", "--device", "cpu", "--threads", "1")  # fmt: skip
+POINT = "tests.goal_envs:PointGoal-v0"
+
+
+def test_module_syntax_imports_the_module_and_makes_its_env_with_kwargs():
+    spec, reward_fn = probe(POINT, {"distance_threshold": 0.5})
+    assert spec.env_id == POINT and (spec.obs_dim, spec.goal_dim, spec.action_dim, spec.horizon) == (2, 2, 2, 20)
+    assert spec.env_kwargs == {"distance_threshold": 0.5}
+    env = make_env(POINT, {"distance_threshold": 0.5})
+    assert env.unwrapped.distance_threshold == 0.5
+    assert reward_fn([[0.0, 0.0]], [[0.3, 0.0]], None).tolist() == [0.0]  # within 0.5: the kwargs took
+
+
+@pytest.mark.parametrize(
+    "env_id, kwargs, message",
+    [
+        ("nosuchpackage:Env-v0", None, "cannot import module 'nosuchpackage' for env 'nosuchpackage:Env-v0'"),
+        ("tests.goal_envs:Nope-v0", None, "module 'tests.goal_envs' does not register 'Nope-v0' (it registers"),
+        (POINT, {"bogus": 1}, 'cannot make tests.goal_envs:PointGoal-v0 with env kwargs {"bogus": 1}: TypeError'),
+        ("tests.goal_envs:NotAGoal-v0", None, "is not a goal env"),
+    ],
+)
+def test_bad_envs_are_env_errors(env_id, kwargs, message):
+    with pytest.raises(EnvError) as info:
+        make_env(env_id, kwargs)
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--env", "nosuchpackage:Env-v0"], "cannot import module 'nosuchpackage'"),
+        (["--env", "tests.goal_envs:Nope-v0"], "does not register 'Nope-v0'"),
+        (["--env", POINT, "--env-kwargs", '{"bogus": 1}'], "TypeError"),
+        (["--env", POINT, "--env-kwargs", "{nope"], "env_kwargs must be a JSON object"),
+        (["--env", POINT, "--env-kwargs", "[1, 2]"], "env_kwargs must be a table of settings"),
+        (["--env", "tests.goal_envs:NotAGoal-v0"], "is not a goal env"),
+    ],
+)
+def test_bad_env_input_is_one_line_and_exit_2(capsys, tmp_path, argv, message):
+    code = main(["train", *argv, "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith("herkit: error: ") and message in err and "\n" not in err
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+def test_env_kwargs_in_toml_tables_and_describe_round_trip(tmp_path):
+    path = tmp_path / "c.toml"
+    path.write_text(f'[env]\nenv_id = "{POINT}"\n[env.kwargs]\ndistance_threshold = 0.3\nname = "x"\n')
+    config = make_config(load_file(path))
+    assert config.env.env_kwargs == {"distance_threshold": 0.3, "name": "x"}
+    resolved = resolve(config, 20)
+    again = tmp_path / "again.toml"
+    again.write_text(describe(resolved))
+    assert resolve(make_config(load_file(again)), 20) == resolved
+    with pytest.raises(ConfigError, match="env_kwargs must be a table"):
+        make_config({"env_kwargs": 3})
+
+
+@pytest.mark.integration
+def test_own_env_trains_resumes_and_evaluates_with_its_kwargs(tmp_path):
+    run = tmp_path / "run"
+    kwargs = '{"distance_threshold": 0.25}'
+    r = run_herkit(
+        "train",
+        "--env",
+        POINT,
+        "--env-kwargs",
+        kwargs,
+        *SMALL,
+        "--epochs",
+        "1",
+        "--out",
+        str(run),
+        "--rollout-processes",
+        "1",
+    )  # fmt: skip  (the module is imported in the env process too)
+    assert r.returncode == 0, r.stderr
+    meta = json.loads((run / "config.json").read_text())
+    assert meta["config"]["env"] == {
+        "env_id": POINT,
+        "env_kwargs": {"distance_threshold": 0.25},
+        "fetch_fast_obs": True,
+    }
+    assert meta["env_spec"]["env_kwargs"] == {"distance_threshold": 0.25}
+    r = run_herkit("train", "--resume", str(run), "--epochs", "2")
+    assert r.returncode == 0, r.stderr
+    ev = run_herkit("eval", str(run), "--episodes", "4", "--json")
+    assert ev.returncode == 0, ev.stderr
+    assert json.loads(ev.stdout)["env_id"] == POINT
+
+
+def toward_goal(obs, goal):
+    """A scripted policy: straight at the goal (episodes then end on success within a few steps)."""
+    import numpy as np
+
+    step = goal - obs
+    return np.clip(step / 0.3, -1, 1).astype(np.float32)
+
+
+@pytest.mark.parametrize("processes", [0, 2])
+def test_episodes_that_end_on_success_keep_their_own_length(processes):
+    import numpy as np
+
+    from herkit.rollout import EnvPool, run_episodes
+
+    env_id = "tests.goal_envs:PointGoalEndsOnSuccess-v0"
+    spec, reward_fn = probe(env_id)
+    with EnvPool(env_id, 4, processes=processes) as pool:
+        batch = run_episodes(pool, spec, toward_goal, [1, 2, 3, 4])
+    ep, lengths = batch.episodes, batch.episodes["lengths"]
+    assert (lengths < spec.horizon).all() and ep["terminated"].all() and (batch.success == 1.0).all()
+    assert np.array_equal(batch.returns, -(lengths - 1).astype(np.float32))  # -1 per step before the last
+    for i, n in enumerate(lengths):
+        # the last real transition reaches the goal; the rows after the end repeat the last observation
+        assert reward_fn(ep["achieved_goal"][i, n], ep["desired_goal"][i, n - 1], None) == 0.0
+        assert reward_fn(ep["achieved_goal"][i, n - 1], ep["desired_goal"][i, n - 1], None) == -1.0
+        assert (ep["obs"][i, n:] == ep["obs"][i, n]).all()
+    with EnvPool(POINT, 2) as pool:  # the same env without termination runs to the time limit
+        full = run_episodes(pool, spec, toward_goal, [1, 2])
+    assert (full.episodes["lengths"] == spec.horizon).all() and not full.episodes["terminated"].any()
+
+
+def test_reward_range_is_read_off_the_env():
+    assert probe("FetchReach-v4")[0].reward_range == (-1.0, 0.0)
+    assert probe(POINT)[0].reward_range == (-1.0, 0.0)
+    assert probe("PointMaze_UMaze-v3", {"continuing_task": False})[0].reward_range == (0.0, 1.0)

@@ -1,0 +1,275 @@
+"""SAC and TQC: the pure losses against numbers computed by hand, and the learners' wiring through
+their public step (known weights, a known batch), each test first checking that the plausible wrong
+wirings would give other numbers."""
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from herkit import losses
+from herkit.config import make_config, resolve
+from herkit.learner import TensorBatch, make_learner
+from herkit.normalizer import InputNormalizer
+from herkit.policy import Policy
+from herkit.sac import SoftLearner
+from herkit.spec import EnvSpec
+from tests.test_learner import CLIP, batch
+
+SPEC = EnvSpec("Toy-v0", obs_dim=3, goal_dim=2, action_dim=2, max_action=1.0, horizon=10)  # gamma 0.9
+
+
+def make(algo="sac", workers=1, **kw):
+    cfg = resolve(make_config({"algo": algo, "hidden_size": 16, "n_quantiles": 5, **kw}), SPEC.horizon)
+    demos = cfg.demos if cfg.demos.dataset else None
+    learner = make_learner(SPEC, cfg.agent, torch.device("cpu"), seed=0, demos=demos, workers=workers)
+    assert isinstance(learner, SoftLearner)
+    return learner
+
+
+# ------------------------------------------------------------------------ pure functions
+def test_squashed_gaussian_log_density_is_the_tanh_change_of_variables():
+    mean = torch.tensor([[0.3, -1.0], [2.0, 0.0]])
+    log_std = torch.tensor([[-1.0, 0.5], [0.0, -3.0]])
+    noise = torch.tensor([[0.5, -2.0], [1.5, 0.1]])
+    action, log_prob = losses.squashed_gaussian(mean, log_std, noise)
+    u = mean + log_std.exp() * noise
+    by_hand = torch.distributions.Normal(mean, log_std.exp()).log_prob(u) - torch.log(1 - torch.tanh(u) ** 2)
+    torch.testing.assert_close(action, torch.tanh(u))
+    torch.testing.assert_close(log_prob, by_hand.sum(-1), rtol=1e-5, atol=1e-5)
+    # far in the tail, where 1 - tanh(u)^2 underflows, the density stays finite
+    _, tail = losses.squashed_gaussian(torch.tensor([[30.0]]), torch.tensor([[0.0]]), torch.tensor([[0.0]]))
+    assert math.isfinite(tail.item()) and tail.item() == pytest.approx(
+        -0.5 * math.log(2 * math.pi) + 2 * 30 - 2 * math.log(2), rel=1e-4
+    )
+
+
+def test_soft_critic_target_by_hand():
+    reward = torch.tensor([-1.0, 0.0, -1.0])
+    next_value = torch.tensor([-2.0, -0.5, -30.0])
+    log_prob = torch.tensor([1.0, -2.0, 0.0])
+    y = losses.soft_critic_target(reward, next_value, log_prob, 0.5, 0.9, (-10.0, 0.0))
+    # -1 + .9 (-2 - .5) = -3.25; 0 + .9 (-.5 + 1) = .45 -> clipped 0; -1 + .9 (-30) -> -10
+    torch.testing.assert_close(y, torch.tensor([-3.25, 0.0, -10.0]))
+    terminal = torch.tensor([1.0, 0.0, 0.0])
+    y = losses.soft_critic_target(reward, next_value, log_prob, 0.5, 0.9, None, terminal)
+    torch.testing.assert_close(y, torch.tensor([-1.0, 0.45, -28.0]))
+    atoms = torch.tensor([[-2.0, -1.0], [0.0, 1.0], [-5.0, -4.0]])  # TQC: atoms per transition
+    y = losses.soft_critic_target(reward, atoms, log_prob, 0.5, 0.9, None)
+    torch.testing.assert_close(y, torch.tensor([[-3.25, -2.35], [0.9, 1.8], [-5.5, -4.6]]))
+
+
+def test_temperature_loss_raises_alpha_when_entropy_is_below_its_target():
+    log_alpha = torch.zeros((), requires_grad=True)
+    log_prob = torch.tensor([1.0, 3.0])  # entropy -2 < target -1
+    loss = losses.temperature_loss(log_alpha, log_prob, target_entropy=-1.0)
+    assert loss.item() == pytest.approx(0.0)  # log alpha = 0
+    loss.backward()
+    assert log_alpha.grad.item() == pytest.approx(-(2.0 - 1.0))  # -mean(log pi + target): descent raises alpha
+
+
+def test_truncated_quantiles_pool_sort_and_drop_the_largest_per_critic():
+    q = torch.tensor([[[3.0, 1.0, 2.0]], [[0.0, 5.0, 4.0]]])  # 2 critics, 1 transition, 3 quantiles
+    out = losses.truncated_quantiles(q, drop_per_critic=1)
+    torch.testing.assert_close(out, torch.tensor([[0.0, 1.0, 2.0, 3.0]]))  # 6 pooled, the 2 largest dropped
+    assert losses.truncated_quantiles(q, 0).shape == (1, 6)
+
+
+def test_quantile_huber_loss_by_hand():
+    quantiles = torch.tensor([[[0.0, 1.0]]])  # 1 critic, 1 transition, tau = 0.25, 0.75
+    targets = torch.tensor([[0.5, 4.0]])
+    loss = losses.quantile_huber_loss(quantiles, targets)
+    # deltas: q0: 0.5 (w .25, h .125), 4 (w .25, h 3.5); q1: -0.5 (w .25, h .125), 3 (w .75, h 2.5)
+    expected = (0.25 * 0.125 + 0.25 * 3.5 + 0.25 * 0.125 + 0.75 * 2.5) / 4
+    assert loss.item() == pytest.approx(expected)
+    # the gradient pushes each quantile towards its fraction of the targets
+    q = quantiles.clone().requires_grad_(True)
+    losses.quantile_huber_loss(q, torch.tensor([[10.0, 10.0]])).backward()
+    assert (q.grad < 0).all()  # both below every target: move up
+
+
+# ------------------------------------------------------------------------ learner wiring
+def move_critic_targets(ln, b, scale=3.0, center=-4.0):
+    g = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        for p in ln.critic_target.parameters():
+            p.add_(0.3 * torch.randn(p.shape, generator=g))
+        ln.critic_target.head.weight.mul_(scale)
+        q = ln.critic_target(b.next_inputs, torch.zeros(b.next_inputs.shape[0], 2))
+        q = q if q.dim() == 2 else q.mean(dim=2)
+        ln.critic_target.head.bias.add_(center - q.mean(dim=1).view(-1, 1, 1))
+
+
+def draws(ln, *shapes):
+    g = torch.Generator().set_state(ln.generator.get_state())
+    return [torch.randn(s, generator=g) for s in shapes]
+
+
+def sampled(actor, inputs, noise):
+    mean, log_std = actor.distribution(inputs)
+    action, log_prob = losses.squashed_gaussian(mean, log_std, noise)
+    return action, log_prob
+
+
+def test_sac_critic_step_uses_target_critics_their_min_the_current_policy_and_the_entropy_term():
+    ln = make("sac")
+    b = batch()
+    move_critic_targets(ln, b)
+    (noise,) = draws(ln, (64, 2))
+    alpha = ln.alpha
+
+    def target(critic=ln.critic_target, reduce="min", entropy=True):
+        with torch.no_grad():
+            a, logp = sampled(ln.actor, b.next_inputs, noise)
+            q = critic(b.next_inputs, a)
+            v = q.min(dim=0).values if reduce == "min" else q[0]
+            return (b.reward + 0.9 * (v - (alpha * logp if entropy else 0.0))).clamp(*CLIP)
+
+    def loss(y):
+        with torch.no_grad():
+            return (ln.critic(b.inputs, b.action) - y).square().mean().item()
+
+    expected = loss(target())
+    for what, wrong in {"online critics": target(ln.critic), "Q1 alone": target(reduce="q1"),
+                        "no entropy term": target(entropy=False)}.items():  # fmt: skip
+        assert abs(loss(wrong) - expected) > 1e-3 * max(1.0, expected), what
+    assert ln.update(b)["loss/critic"].item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_sac_actor_maximises_the_min_of_the_updated_critics_minus_alpha_log_pi_and_alpha_learns():
+    ln = make("sac")
+    actor0 = copy.deepcopy(ln.actor)
+    log_alpha0 = ln.log_alpha.item()
+    b = batch(seed=3)
+    _, noise = draws(ln, (64, 2), (64, 2))  # the target's draw, then the actor step's
+    alpha = ln.alpha
+    metrics = ln.update(b)
+
+    def actor_loss(reduce):
+        with torch.no_grad():
+            a, logp = sampled(actor0, b.inputs, noise)
+            q = ln.critic(b.inputs, a)
+            v = {"min": q.min(dim=0).values, "q1": q[0], "mean": q.mean(dim=0)}[reduce]
+            return (alpha * logp - v).mean().item(), logp
+
+    expected, logp = actor_loss("min")
+    for reduce in ("q1", "mean"):
+        assert abs(actor_loss(reduce)[0] - expected) > 1e-4, reduce
+    assert metrics["loss/actor"].item() == pytest.approx(expected, rel=1e-5)
+    assert metrics["ent/entropy"].item() == pytest.approx(-logp.mean().item(), rel=1e-5)
+    # one Adam step on -(log alpha (log pi + target entropy)): up when the entropy is below -|A| = -2
+    below = -logp.mean().item() < -2.0
+    assert ln.log_alpha.item() == pytest.approx(log_alpha0 + (1e-3 if below else -1e-3), abs=1e-6)
+
+
+def test_fixed_entropy_coefficient_does_not_learn():
+    ln = make("sac", ent_coef=0.1)
+    ln.update(batch())
+    ln.update(batch(seed=1))
+    assert ln.alpha.item() == pytest.approx(0.1)
+
+
+def test_tqc_critic_regresses_on_the_truncated_pooled_atoms_of_the_target_critics():
+    ln = make("tqc", drop_quantiles=2)  # 2 critics x 5 quantiles, 4 dropped: 6 atoms
+    b = batch(seed=4)
+    move_critic_targets(ln, b)
+    (noise,) = draws(ln, (64, 2))
+    alpha = ln.alpha
+
+    def atoms(critic=ln.critic_target, drop=2):
+        with torch.no_grad():
+            a, logp = sampled(ln.actor, b.next_inputs, noise)
+            pooled = critic(b.next_inputs, a).permute(1, 0, 2).reshape(64, 10).sort(dim=-1).values[:, : 10 - 2 * drop]
+            return (b.reward[:, None] + 0.9 * (pooled - alpha * logp[:, None])).clamp(*CLIP)
+
+    def loss(y):
+        with torch.no_grad():
+            return losses.quantile_huber_loss(ln.critic(b.inputs, b.action), y).item()
+
+    expected = loss(atoms())
+    assert atoms().shape == (64, 6)
+    for what, wrong in {"online critics": atoms(ln.critic), "no truncation": atoms(drop=0)}.items():
+        assert abs(loss(wrong) - expected) > 1e-4 * max(1.0, expected), what
+    assert ln.update(b)["loss/critic"].item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_tqc_actor_maximises_the_mean_of_all_quantiles():
+    ln = make("tqc")
+    actor0 = copy.deepcopy(ln.actor)
+    b = batch(seed=5)
+    _, noise = draws(ln, (64, 2), (64, 2))
+    alpha = ln.alpha
+    metrics = ln.update(b)
+    with torch.no_grad():
+        a, logp = sampled(actor0, b.inputs, noise)
+        q = ln.critic(b.inputs, a)
+        expected = (alpha * logp - q.mean(dim=(0, 2))).mean().item()
+        wrong = (alpha * logp - q.mean(dim=2).min(dim=0).values).mean().item()
+    assert abs(wrong - expected) > 1e-4
+    assert metrics["loss/actor"].item() == pytest.approx(expected, rel=1e-5)
+
+
+@pytest.mark.parametrize("algo", ["sac", "tqc"])
+def test_soft_bc_acts_on_the_deterministic_action_filtered_by_the_actors_value(algo):
+    settings = {"dataset": "x", "demo_batch": 8, "batch_size": 16, "q_filter": True}
+    ln = make(algo, workers=2, **settings)
+    twin = make(algo, workers=2, **settings)
+    b = batch(n=32, seed=6, n_demo=16)
+    metrics = ln.update(b)
+    twin.critic.load_state_dict(ln.critic.state_dict())
+    demo = b.is_demo
+    with torch.no_grad():
+        pi = twin.actor(b.inputs[demo])  # max_action tanh(mean)
+        value = twin.value
+        passes = value(b.inputs[demo], b.action[demo]) > value(b.inputs[demo], pi)
+        per_row = (pi - b.action[demo]).square().sum(-1)
+    assert 0 < passes.sum() < 16
+    assert metrics["demo/bc_loss"].item() == pytest.approx((per_row * passes).sum().item() / 2, rel=1e-5)
+    assert metrics["demo/q_filter_pass"].item() == pytest.approx(passes.float().mean().item())
+
+
+def test_soft_learner_state_round_trip_continues_identically():
+    a, b = make("tqc"), make("tqc")
+    for i in range(3):
+        a.update(batch(seed=i))
+    b.load_state_dict(copy.deepcopy(a.state_dict()))
+    ma, mb = a.update(batch(seed=9)), b.update(batch(seed=9))
+    assert all(torch.equal(ma[k], mb[k]) for k in ma)
+    assert torch.equal(a.log_alpha, b.log_alpha)
+
+
+def test_stochastic_policy_acts_on_its_mean_and_samples_from_rng():
+    ln = make("sac")
+    norm = InputNormalizer(3, 2, 200.0, 0.01, 5.0)
+    policy = Policy(ln.actor, norm, SPEC, torch.device("cpu"))
+    obs, goal = np.random.default_rng(0).normal(size=(6, 3)), np.random.default_rng(1).normal(size=(6, 2))
+    with torch.no_grad():
+        mean, log_std = ln.actor.distribution(torch.from_numpy(norm(obs, goal)))
+    np.testing.assert_allclose(policy.act(obs, goal), np.tanh(mean.numpy()), rtol=1e-6)
+    a = policy.sample(obs, goal, np.random.default_rng(5))
+    assert np.array_equal(a, policy.sample(obs, goal, np.random.default_rng(5)))  # reproducible
+    noise = np.random.default_rng(5).standard_normal((6, 2))
+    np.testing.assert_allclose(a, np.tanh(mean.numpy() + np.exp(log_std.numpy()) * noise), rtol=1e-5)
+    back = Policy.from_state_dict(policy.state_dict())
+    np.testing.assert_array_equal(back.act(obs, goal), policy.act(obs, goal))  # the Gaussian actor survives saving
+    td3 = Policy(make_learner(SPEC, resolve(make_config({"hidden_size": 16}), 10).agent, torch.device("cpu"), 0).actor,
+                 norm, SPEC, torch.device("cpu"))  # fmt: skip
+    with pytest.raises(TypeError, match="stochastic policy"):
+        td3.sample(obs, goal, np.random.default_rng(0))
+
+
+def test_terminal_transitions_are_not_bootstrapped_by_sac():
+    ln = make("sac")
+    b = batch(seed=8)
+    terminal = (torch.arange(64) % 2 == 0).float()
+    b = TensorBatch(b.inputs, b.next_inputs, b.action, b.reward, terminal=terminal)
+    (noise,) = draws(ln, (64, 2))
+    alpha = ln.alpha
+    with torch.no_grad():
+        a, logp = sampled(ln.actor, b.next_inputs, noise)
+        v = ln.critic_target(b.next_inputs, a).min(dim=0).values
+        y = (b.reward + 0.9 * (1 - terminal) * (v - alpha * logp)).clamp(*CLIP)
+        expected = (ln.critic(b.inputs, b.action) - y).square().mean().item()
+    assert ln.update(b)["loss/critic"].item() == pytest.approx(expected, rel=1e-5)
