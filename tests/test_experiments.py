@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from herkit import results, sweep
+from herkit import demos, results, sweep
 from herkit.cli import main
 from tests.conftest import QUICK, herkit_cmd, run_herkit
 
@@ -66,11 +66,12 @@ def test_curves_and_report_numbers_exactly(tmp_path):
     assert results.sweep_gaps([tmp_path]) == [
         "- FetchPush-v4/td3-demos/s2: skipped (its demonstrator recorded no successes)"
     ]
-    assert main(["report", str(tmp_path), "-o", str(tmp_path / "r.md")]) == 0
-    assert (
-        "Runs of the sweep not in the tables:\n\n- FetchPush-v4/td3-demos/s2: skipped"
-        in (tmp_path / "r.md").read_text()
-    )
+    reference = tmp_path / "paper.toml"
+    reference.write_text('["FetchPush-v4"]\n"TD3+HER (1 worker)" = "~0.9 at epoch 3"\n')
+    assert main(["report", str(tmp_path), "-o", str(tmp_path / "r.md"), "--reference", str(reference)]) == 0
+    text = (tmp_path / "r.md").read_text()
+    assert "Runs of the sweep not in the tables:\n\n- FetchPush-v4/td3-demos/s2: skipped" in text
+    assert "| env steps | paper |" in text and "| 3,000 | ~0.9 at epoch 3 |" in text and "| 3,000 | - |" in text
 
 
 def test_plot_file_and_data(tmp_path):
@@ -151,6 +152,14 @@ def test_sweep_spec_errors(tmp_path):
     missing = spec_file(tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\ndemos_from = "z"\n')
     with pytest.raises(sweep.SweepError, match="takes demos from unknown variant 'z'"):
         sweep.load(missing)
+    orphan = spec_file(tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\ndemos_record = 10\n')
+    with pytest.raises(sweep.SweepError, match="has demos_record but no demos_from"):
+        sweep.load(orphan)
+    zero = spec_file(
+        tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\n[variants.b]\ndemos_from = "a"\ndemos_record = 0\n'
+    )
+    with pytest.raises(sweep.SweepError, match="demos_record must be a number of episodes > 0"):
+        sweep.load(zero)
 
 
 @pytest.mark.integration
@@ -161,13 +170,14 @@ def test_sweep_dependencies_jobs_failures_and_resume(tmp_path):
         + (
             '[variants.td3]\nalgo = "td3"\ncycles = 10\nbatches_per_cycle = 40\nhidden_size = 256\ntest_rollouts = 10\n'
             '[variants.td3-demos]\nalgo = "td3"\ndemos_from = "td3"\n'
+            '[variants.td3-converged]\nalgo = "td3"\ndemos_from = "td3"\ndemos_record = 2\n'
             '[variants.broken]\nalgo = "td3"\ncritic_lr = 1e30\nactor_lr = 1e30\nepochs = 20\n'
         )
     )
     spec = spec_file(tmp_path, body)
     lines = []
     s = sweep.load(spec, tmp_path / "out", jobs=2, log=lines.append)
-    assert len(s.runs) == 6
+    assert len(s.runs) == 8
     bad = sweep.run(s, poll_s=0.2)
     state = {r.name: r for r in s.runs}
     assert bad == 2  # the two broken runs
@@ -178,6 +188,13 @@ def test_sweep_dependencies_jobs_failures_and_resume(tmp_path):
         assert teacher.state == student.state == "done"
         assert student.started >= teacher.ended  # dependency respected
         assert (teacher.out / "demos").exists()
+        converged = state[f"FetchReach-v4/td3-converged/s{seed}"]
+        assert converged.state == "done" and converged.started >= teacher.ended
+        recorded = demos.load(str(teacher.out / "demos-latest-2"))  # 2 successes of the final policy
+        assert recorded.n_episodes == 2 and recorded.success.all()
+        assert json.loads((converged.out / "config.json").read_text())["config"]["demos"]["dataset"].endswith(
+            "demos-latest-2"
+        )
     spans = [(r.started, r.ended) for r in s.runs]
     for t0, _ in spans:  # at most --jobs runs at any start time
         assert sum(a <= t0 < b for a, b in spans) <= 2

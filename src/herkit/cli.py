@@ -141,6 +141,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("paths", nargs="+", metavar="RUNS_OR_SWEEP")
     rp.add_argument("-o", "--out", default=None, help="also write the Markdown to this file")
     rp.add_argument("--metric", default="test/success_rate")
+    rp.add_argument(
+        "--reference", metavar="TOML", default=None,
+        help='published numbers to show beside ours: [ENV] VARIANT = "..." (e.g. experiments/paper-reported.toml)',
+    )  # fmt: skip
 
     sw = sub.add_parser(
         "sweep",
@@ -344,7 +348,8 @@ def cmd_report(args: argparse.Namespace) -> int:
     from herkit import results
 
     rows = results.report(results.find_runs(args.paths), args.metric)
-    text = results.report_markdown(rows, results.sweep_gaps(args.paths))
+    reference = results.load_reference(args.reference) if args.reference else None
+    text = results.report_markdown(rows, results.sweep_gaps(args.paths), reference)
     print(text)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)

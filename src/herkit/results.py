@@ -303,15 +303,29 @@ def sweep_gaps(paths: list[str | Path]) -> list[str]:
     return lines
 
 
-def report_markdown(rows: list[ReportRow], gaps: list[str] | None = None) -> str:
+def load_reference(path: str | Path) -> dict[tuple[str, str], str]:
+    """Published results to show beside a report: a TOML file of ``[ENV] VARIANT = "what was reported"``."""
+    import tomllib
+
+    try:
+        data = tomllib.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise ResultsError(f"cannot read the reference numbers {path}: {exc}") from None
+    return {(env, variant): str(text) for env, table in data.items() for variant, text in table.items()}
+
+
+def report_markdown(
+    rows: list[ReportRow], gaps: list[str] | None = None, reference: dict[tuple[str, str], str] | None = None
+) -> str:
     lines = []
+    extra = " paper |" if reference else ""
     for env in dict.fromkeys(r.env for r in rows):
         lines += [
             f"### {env}",
             "",
             "| variant | seeds | final test success (95% CI) | epoch >= 50% | epoch >= 90% | AUC | wall (s) "
-            "| env steps |",
-            "|---|---|---|---|---|---|---|---|",
+            f"| env steps |{extra}",
+            "|---|---|---|---|---|---|---|---|" + ("---|" if reference else ""),
         ]
         for r in (r for r in rows if r.env == env):
             ci = (
@@ -322,7 +336,7 @@ def report_markdown(rows: list[ReportRow], gaps: list[str] | None = None) -> str
             lines.append(
                 f"| {r.variant} | {r.seeds} | {ci} | {r.first_epoch_50 if r.first_epoch_50 is not None else '-'} | "
                 f"{r.first_epoch_90 if r.first_epoch_90 is not None else '-'} | {r.auc:.3f} | {r.wall_s:.0f} | "
-                f"{r.env_steps:,.0f} |"
+                f"{r.env_steps:,.0f} |" + (f" {reference.get((r.env, r.variant), '-')} |" if reference else "")
             )
         lines.append("")
     if gaps:

@@ -13,9 +13,16 @@ A spec (TOML or YAML)::
     [variants.td3-demos]  # learns from the td3 run of the same env and seed
     algo = "td3"
     demos_from = "td3"
+    [variants.td3-demos-converged]  # ... from 100 successes of that run's final policy
+    algo = "td3"
+    demos_from = "td3"
+    demos_record = 100    # herkit demos record TEACHER --episodes 100 --checkpoint latest
 
 Runs go to ``OUT/ENV/VARIANT/sSEED``. A variant named in some ``demos_from``
-records its demos (``record_demos``), and its students start when it finishes.
+records its demos (``record_demos``: every successful test episode while it trains), and its
+students start when it finishes; a student with ``demos_record = N`` learns instead from N
+successful episodes of the teacher's final policy (``demos_checkpoint = "best"`` for its best),
+recorded just before the student starts.
 Running the same sweep again skips finished runs and resumes interrupted ones.
 """
 
@@ -40,6 +47,7 @@ from herkit.machine import CORES_VARIABLE, available_cores
 from herkit.rundir import RunDir
 
 RUN_INFO = "sweep_run.json"
+SWEEP_KEYS = ("demos_from", "demos_record", "demos_checkpoint")  # a variant's keys that are not train settings
 
 
 class SweepError(HerkitError, ValueError):
@@ -58,6 +66,7 @@ class SweepRun:
     teacher: SweepRun | None = None
     state: str = "queued"  # queued, running, done, failed, skipped
     message: str = ""
+    record: tuple[int, str] | None = None  # (episodes, checkpoint) to record from the teacher first
     started: float | None = None
     ended: float | None = None
     process: Any = None
@@ -148,6 +157,14 @@ def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Call
             raise SweepError(f"{path}: {exc}") from None
     defaults = flatten(spec.get("defaults", {}), source=str(path))
     teachers = {name: v.get("demos_from") for name, v in variants.items() if v.get("demos_from")}
+    for name, v in variants.items():
+        if ("demos_record" in v or "demos_checkpoint" in v) and "demos_from" not in v:
+            raise SweepError(f"{path}: variant {name!r} has demos_record but no demos_from")
+        episodes, which = v.get("demos_record", 1), v.get("demos_checkpoint", "latest")
+        if isinstance(episodes, bool) or not isinstance(episodes, int) or episodes <= 0:
+            raise SweepError(f"{path}: variant {name!r}: demos_record must be a number of episodes > 0")
+        if which not in ("best", "latest"):
+            raise SweepError(f"{path}: variant {name!r}: demos_checkpoint must be best or latest")
     for name, teacher in teachers.items():
         if teacher not in variants:
             raise SweepError(f"{path}: variant {name!r} takes demos from unknown variant {teacher!r}")
@@ -160,7 +177,7 @@ def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Call
             node = teachers.get(node)
     for name, v in variants.items():
         try:
-            make_config({**defaults, **flatten({k: x for k, x in v.items() if k != "demos_from"}, source=name)})
+            make_config({**defaults, **flatten({k: x for k, x in v.items() if k not in SWEEP_KEYS}, source=name)})
         except ConfigError as exc:
             raise SweepError(f"{path}: variant {name!r}: {exc}") from None
     out = out or Path(head.get("out", Path("runs") / "sweeps" / path.stem))
@@ -169,15 +186,24 @@ def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Call
     for env in envs:
         for seed in seeds:
             for name in order:
-                v = {k: x for k, x in variants[name].items() if k != "demos_from"}
+                v = {k: x for k, x in variants[name].items() if k not in SWEEP_KEYS}
                 settings = {**defaults, **flatten(v, source=name), "env_id": env, "seed": int(seed)}
                 epochs, stop_at = _targets(settings)
                 run = SweepRun(env, name, int(seed), out / env / name / f"s{seed}", settings, epochs, stop_at)
-                if name in teachers.values():
+                recorders = [n for n, t in teachers.items() if t == name and "demos_record" not in variants[n]]
+                if recorders:
                     run.settings["record_demos"] = True
                 if name in teachers:
                     run.teacher = runs[(env, teachers[name], int(seed))]
-                    run.settings["dataset"] = str(RunDir(run.teacher.out).demos)
+                    source = RunDir(run.teacher.out).demos
+                    if "demos_record" in variants[name]:
+                        episodes, which = (
+                            variants[name]["demos_record"],
+                            variants[name].get("demos_checkpoint", "latest"),
+                        )
+                        run.record = (int(episodes), str(which))
+                        source = run.teacher.out / f"demos-{which}-{episodes}"
+                    run.settings["dataset"] = str(source)
                 runs[(env, name, int(seed))] = run
     return Sweep(list(runs.values()), out, jobs or int(head.get("jobs", available_cores())), path, log)
 
@@ -193,12 +219,31 @@ def _command(run: SweepRun) -> list[str]:
     return [*base, "--config", str(config), "--out", str(run.out)]
 
 
+def _record_demos(run: SweepRun, log: Any) -> str | None:
+    """Record a student's demos from its teacher's policy (``demos_record``); an error line, or None."""
+    assert run.record is not None and run.teacher is not None
+    target = Path(run.settings["dataset"])
+    if target.exists():
+        return None
+    episodes, which = run.record
+    cmd = [sys.executable, "-m", "herkit", "demos", "record", str(run.teacher.out), "--episodes", str(episodes),
+           "--checkpoint", which, "-o", str(target)]  # fmt: skip
+    done = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ})
+    return None if done.returncode == 0 else f"recording {episodes} demos from {run.teacher.name} failed"
+
+
 def _start(run: SweepRun, cores: int) -> None:
     """Start the run's ``herkit train`` with ``cores`` cores to itself: it chooses its threads and
     rollout processes within them as it would on a machine of that size (CORES_VARIABLE)."""
     run.out.mkdir(parents=True, exist_ok=True)
     (run.out / RUN_INFO).write_text(json.dumps({"variant": run.variant, "env_id": run.env_id, "seed": run.seed}))
     log = open(run.out / "sweep.log", "a")  # noqa: SIM115 (closed when the run ends)
+    if run.record is not None:  # recorded here, before the student starts (a minute or so)
+        failure = _record_demos(run, log)
+        if failure:
+            log.close()
+            run.state, run.message, run.ended = "failed", failure, time.time()
+            return
     # Own session: a terminal's Ctrl-C reaches the sweep only, which forwards it once (a second
     # SIGINT would make the run stop without finishing its cycle).
     env = {**os.environ, CORES_VARIABLE: str(cores)}
@@ -287,7 +332,7 @@ def _schedule(sweep: Sweep, cores: int, poll_s: float) -> None:
                 r.state, r.message = "skipped", f"its demonstrator {r.teacher.name} {r.teacher.state}"
                 sweep.log(f"{r.name}: skipped ({r.message})")
             elif r.state == "queued" and r.teacher is not None and r.teacher.state == "done":
-                if not RunDir(r.teacher.out).demos.exists():
+                if r.record is None and not RunDir(r.teacher.out).demos.exists():
                     r.state = "skipped"
                     r.message = f"its demonstrator {r.teacher.name} recorded no successful test episodes"
                     sweep.log(f"{r.name}: skipped ({r.message})")
@@ -296,7 +341,8 @@ def _schedule(sweep: Sweep, cores: int, poll_s: float) -> None:
                 break
             if r.state == "queued" and sweep.ready(r):
                 _start(r, cores)
-                sweep.log(f"{r.name}: {'resumed' if r.resumed else 'started'}")
+                what = r.message if r.state == "failed" else ("resumed" if r.resumed else "started")
+                sweep.log(f"{r.name}: {what}")
         line = status_line(sweep)
         if line != last:
             sweep.log(line)
