@@ -1,8 +1,10 @@
 from __future__ import annotations
 
+import csv
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +23,76 @@ def run_herkit(*args: str, timeout: float = 600, **kwargs) -> subprocess.Complet
     """Run the real CLI in a subprocess (exit codes, signals, output as a user sees them)."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.run(herkit_cmd(*args), capture_output=True, text=True, timeout=timeout, env=env, **kwargs)
+
+
+def start(*args: str) -> subprocess.Popen[str]:
+    """Start the real CLI and return at once (to signal or kill it mid-run)."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen(herkit_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+
+
+def wait_for_line(proc: subprocess.Popen[str], text: str, timeout: float = 120) -> None:
+    """Read the process's stdout until a line contains ``text``."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline() if proc.stdout else ""
+        if text in line:
+            return
+        if not line and proc.poll() is not None:
+            raise AssertionError(f"process ended before {text!r}: {proc.stderr.read() if proc.stderr else ''}")
+    raise AssertionError(f"no {text!r} within {timeout} s")
+
+
+TIMING = ("wall_s", "epoch_s", "time/")
+
+
+def rows(run_dir: Path, timing: bool = False) -> list[dict[str, str]]:
+    """A run's progress.csv as text rows (without the wall-clock columns unless ``timing``)."""
+    with open(Path(run_dir) / "progress.csv") as f:
+        return [{k: v for k, v in r.items() if timing or not k.startswith(TIMING)} for r in csv.DictReader(f)]
+
+
+def column(run_dir: Path, name: str) -> list[float]:
+    return [float(r[name]) for r in rows(run_dir, timing=True)]
+
+
+def reference_and_interrupted(tmp_path: Path, args: tuple[str, ...], epochs: int, after: str = "epoch 1/"):
+    """The reference: an uninterrupted run of ``args`` to ``epochs``; and the same run started and left
+    running until it prints ``after`` (the caller then interrupts it). Returns (reference, run, process)."""
+    reference, run = tmp_path / "ref", tmp_path / "run"
+    r = run_herkit("train", *args, "--epochs", str(epochs), "--out", str(reference))
+    assert r.returncode == 0, r.stderr
+    proc = start("train", *args, "--epochs", str(epochs), "--out", str(run))
+    wait_for_line(proc, after)
+    return reference, run, proc
+
+
+def assert_resumes_to(run: Path, reference: Path, *extra: str) -> None:
+    """``herkit train --resume run`` ends with exactly the reference run's progress."""
+    r = run_herkit("train", "--resume", str(run), *extra)
+    assert r.returncode == 0, r.stderr
+    assert rows(run) == rows(reference)
+
+
+def tensor_batch(n: int = 64, seed: int = 0, in_dim: int = 5, action_dim: int = 2, n_demo: int = 0):
+    """A random learner batch (normalised inputs, actions in [-1, 1], rewards in {-1, 0}); with
+    ``n_demo``, its last rows are marked as demo rows."""
+    import torch
+
+    from herkit.learner import TensorBatch
+
+    g = torch.Generator().manual_seed(seed)
+    is_demo = None
+    if n_demo:
+        is_demo = torch.zeros(n, dtype=torch.bool)
+        is_demo[n - n_demo :] = True
+    return TensorBatch(
+        inputs=torch.randn(n, in_dim, generator=g),
+        next_inputs=torch.randn(n, in_dim, generator=g),
+        action=torch.rand(n, action_dim, generator=g) * 2 - 1,
+        reward=-torch.randint(0, 2, (n,), generator=g).float(),
+        is_demo=is_demo,
+    )
 
 
 # A tiny FetchReach config for fast CLI tests: a few cycles, small nets, small buffer.

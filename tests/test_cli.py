@@ -1,6 +1,5 @@
 """The CLI as a user meets it: errors, determinism, signals, resume, eval."""
 
-import csv
 import json
 import signal
 import subprocess
@@ -10,16 +9,7 @@ import pytest
 
 from herkit import load_policy
 from herkit.cli import main
-from tests.conftest import QUICK, herkit_cmd, run_herkit
-
-TIMING = {"wall_s", "epoch_s"}
-
-
-def rows(run_dir):
-    with open(run_dir / "progress.csv") as f:
-        return [
-            {k: v for k, v in r.items() if k not in TIMING and not k.startswith("time/")} for r in csv.DictReader(f)
-        ]
+from tests.conftest import QUICK, assert_resumes_to, reference_and_interrupted, rows, run_herkit
 
 
 def error_of(capsys, *argv):
@@ -111,59 +101,26 @@ def test_run_directory_contents(tmp_path):
     assert result["ci95_low"] <= result["success_rate"] <= result["ci95_high"]
 
 
-def start(*args):
-    return subprocess.Popen(
-        herkit_cmd(*args),
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        env={"PYTHONUNBUFFERED": "1", **__import__("os").environ},
-    )
-
-
-def wait_for_line(proc, text, timeout=120):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline()
-        if text in line:
-            return
-        if not line and proc.poll() is not None:
-            raise AssertionError(f"process ended before {text!r}: {proc.stderr.read()}")
-    raise AssertionError(f"no {text!r} within {timeout} s")
-
-
 @pytest.mark.integration
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_writes_checkpoint_and_resumes_exactly(tmp_path, sig, code):
-    reference = tmp_path / "ref"
-    assert run_herkit("train", *QUICK, "--epochs", "3", "--out", str(reference)).returncode == 0
-    run = tmp_path / "run"
-    proc = start("train", *QUICK, "--epochs", "3", "--out", str(run))
-    wait_for_line(proc, "epoch 1/3")
+    reference, run, proc = reference_and_interrupted(tmp_path, QUICK, epochs=3)
     time.sleep(0.3)
     proc.send_signal(sig)
     assert proc.wait(timeout=60) == code
     assert "checkpoint written" in proc.stderr.read()
     assert load_policy(run, which="latest").env_id == "FetchReach-v4"
-    r = run_herkit("train", "--resume", str(run))
-    assert r.returncode == 0, r.stderr
-    assert rows(run) == rows(reference)
+    assert_resumes_to(run, reference)
 
 
 @pytest.mark.integration
 def test_sigkill_mid_epoch_then_resume_matches_uninterrupted(tmp_path):
-    reference = tmp_path / "ref"
-    assert run_herkit("train", *QUICK, "--epochs", "4", "--out", str(reference)).returncode == 0
-    run = tmp_path / "run"
-    proc = start("train", *QUICK, "--epochs", "4", "--out", str(run))
-    wait_for_line(proc, "epoch 2/4")
+    reference, run, proc = reference_and_interrupted(tmp_path, QUICK, epochs=4, after="epoch 2/4")
     time.sleep(0.2)
     proc.kill()
     proc.wait(timeout=30)
     assert len(rows(run)) in (2, 3)
-    r = run_herkit("train", "--resume", str(run))
-    assert r.returncode == 0, r.stderr
-    assert rows(run) == rows(reference)
+    assert_resumes_to(run, reference)
     events = list((run / "tb").glob("events.out.tfevents.*"))
     assert len(events) >= 2  # a second writer after resume, which purges the replayed epochs
 
@@ -202,12 +159,8 @@ def worker_pids(pid):
 
 @pytest.mark.integration
 def test_killed_rollout_worker_ends_run_with_checkpoint_and_resumes_exactly(tmp_path):
-    args = (*QUICK, "--workers", "2", "--env-processes", "2")
-    reference = tmp_path / "ref"
-    assert run_herkit("train", *args, "--epochs", "3", "--out", str(reference)).returncode == 0
-    run = tmp_path / "run"
-    proc = start("train", *args, "--epochs", "3", "--out", str(run))
-    wait_for_line(proc, "epoch 1/3")
+    args = (*QUICK, "--workers", "2", "--rollout-processes", "2")
+    reference, run, proc = reference_and_interrupted(tmp_path, args, epochs=3)
     pids = worker_pids(proc.pid)
     assert len(pids) == 2
     import os
@@ -219,9 +172,7 @@ def test_killed_rollout_worker_ends_run_with_checkpoint_and_resumes_exactly(tmp_
     err = proc.stderr.read()
     assert "herkit: error: rollout worker" in err and "died (killed by signal SIGKILL)" in err
     assert "checkpoint written" in err and "Traceback" not in err
-    r = run_herkit("train", "--resume", str(run))
-    assert r.returncode == 0, r.stderr
-    assert rows(run) == rows(reference)
+    assert_resumes_to(run, reference)
 
 
 @pytest.mark.integration

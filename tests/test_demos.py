@@ -1,6 +1,5 @@
 """Learning from demonstrations: losses, batch composition, recording, the file formats, errors."""
 
-import csv
 import json
 from pathlib import Path
 
@@ -15,7 +14,7 @@ from herkit.demos import DemoError
 from herkit.envs import EnvSpec, make_env, probe
 from herkit.learner import Learner, TensorBatch
 from herkit.rollout import EpisodeBatch
-from tests.conftest import QUICK, run_herkit
+from tests.conftest import QUICK, column, run_herkit
 
 REACH = EnvSpec("FetchReach-v4", 10, 3, 4, 1.0, 50)
 
@@ -300,13 +299,10 @@ def test_training_with_demos_logs_falling_bc_loss_and_filter_share(tmp_path):
         str(student),
     )
     assert r.returncode == 0, r.stderr
-    with open(student / "progress.csv") as f:
-        rows = list(csv.DictReader(f))
-    bc = [float(row["demo/bc_loss"]) for row in rows]
-    share = [float(row["demo/q_filter_pass"]) for row in rows]
+    bc, share = column(student, "demo/bc_loss"), column(student, "demo/q_filter_pass")
     assert bc[-1] < bc[0], bc
     assert all(0.0 <= s <= 1.0 for s in share)
-    assert max(float(row["test/success_rate"]) for row in rows) >= 0.9
+    assert max(column(student, "test/success_rate")) >= 0.9
 
 
 @pytest.mark.integration
@@ -317,7 +313,6 @@ def test_recorded_epochs_match_progress_csv(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     recorded = demos.load(str(run / "demos"))
-    with open(run / "progress.csv") as f:
-        counts = {int(row["epoch"]): int(row["demos/recorded"]) for row in csv.DictReader(f)}
+    counts = {int(e): int(n) for e, n in zip(column(run, "epoch"), column(run, "demos/recorded"))}
     assert set(recorded.epochs.tolist()) <= {1, 2}
     assert counts[2] == recorded.n_episodes and counts[1] == int((recorded.epochs == 1).sum())

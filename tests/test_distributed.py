@@ -17,8 +17,7 @@ from herkit.config import make_config, resolve
 from herkit.envs import EnvSpec
 from herkit.learner import Learner, TensorBatch
 from herkit.normalizer import InputNormalizer
-from tests.conftest import QUICK, run_herkit
-from tests.test_cli import rows, start, wait_for_line
+from tests.conftest import QUICK, assert_resumes_to, reference_and_interrupted, rows, run_herkit, tensor_batch
 
 SPEC = EnvSpec("Toy-v0", obs_dim=5, goal_dim=3, action_dim=2, max_action=1.0, horizon=10)
 
@@ -42,18 +41,12 @@ def test_single_process_collectives_are_identities():
 
 def full_batch(n=64, demo=False):
     """With ``demo``, the last 8 rows of each half are demo rows (as each rank's sampler puts them)."""
-    g = torch.Generator().manual_seed(5)
-    is_demo = None
-    if demo:
-        is_demo = torch.zeros(n, dtype=torch.bool)
-        is_demo[n // 2 - 8 : n // 2] = is_demo[n - 8 :] = True
-    return TensorBatch(
-        torch.randn(n, 8, generator=g),
-        torch.randn(n, 8, generator=g),
-        torch.rand(n, 2, generator=g) * 2 - 1,
-        -torch.randint(0, 2, (n,), generator=g).float(),
-        is_demo,
-    )
+    b = tensor_batch(n, seed=5, in_dim=8)
+    if not demo:
+        return b
+    is_demo = torch.zeros(n, dtype=torch.bool)
+    is_demo[n // 2 - 8 : n // 2] = is_demo[n - 8 :] = True
+    return TensorBatch(b.inputs, b.next_inputs, b.action, b.reward, is_demo)
 
 
 def halves(batch, rank):
@@ -181,20 +174,14 @@ def test_processes_run_keeps_ranks_identical_and_counts_everything(tmp_path):
 
 @pytest.mark.integration
 def test_ctrl_c_stops_every_rank_at_one_boundary_and_resumes_exactly(tmp_path):
-    reference = tmp_path / "ref"
-    assert run_herkit("train", *QUICK, *TWO, "--epochs", "3", "--out", str(reference)).returncode == 0
-    run = tmp_path / "run"
-    proc = start("train", *QUICK, *TWO, "--epochs", "3", "--out", str(run))
-    wait_for_line(proc, "epoch 1/3")
+    reference, run, proc = reference_and_interrupted(tmp_path, (*QUICK, *TWO), epochs=3)
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)  # what a terminal's Ctrl-C delivers: to the launcher only
     assert proc.wait(timeout=60) == 130
     assert "checkpoint written" in proc.stderr.read()
     positions = [(ckpt(run, r)["progress"]["epoch"], ckpt(run, r)["progress"]["cycle"]) for r in (0, 1)]
     assert positions[0] == positions[1] and positions[0] >= (1, 0)
-    r = run_herkit("train", "--resume", str(run))  # relaunches two ranks by itself
-    assert r.returncode == 0, r.stderr
-    assert rows(run) == rows(reference)
+    assert_resumes_to(run, reference)  # --resume relaunches the two ranks by itself
 
 
 @pytest.mark.integration
@@ -233,11 +220,7 @@ def test_workers_must_split_over_processes(capsys):
 
 @pytest.mark.integration
 def test_a_dead_rank_ends_the_run_and_the_last_checkpoint_resumes_exactly(tmp_path):
-    reference = tmp_path / "ref"
-    assert run_herkit("train", *QUICK, *TWO, "--epochs", "3", "--out", str(reference)).returncode == 0
-    run = tmp_path / "run"
-    proc = start("train", *QUICK, *TWO, "--epochs", "3", "--out", str(run))
-    wait_for_line(proc, "epoch 1/3")
+    reference, run, proc = reference_and_interrupted(tmp_path, (*QUICK, *TWO), epochs=3)
     ranks = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True).stdout.split()
     assert len(ranks) == 2
     os.kill(int(ranks[1]), signal.SIGKILL)
@@ -245,6 +228,4 @@ def test_a_dead_rank_ends_the_run_and_the_last_checkpoint_resumes_exactly(tmp_pa
     assert proc.wait(timeout=120) != 0
     assert time.monotonic() - killed < 60  # the other rank did not hang in a collective
     assert subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True).returncode == 1  # none left
-    r = run_herkit("train", "--resume", str(run))
-    assert r.returncode == 0, r.stderr
-    assert rows(run) == rows(reference)
+    assert_resumes_to(run, reference)

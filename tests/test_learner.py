@@ -12,8 +12,9 @@ import pytest
 import torch
 
 from herkit.config import make_config, resolve
-from herkit.envs import EnvSpec
 from herkit.learner import Learner, TensorBatch
+from herkit.spec import EnvSpec
+from tests.conftest import tensor_batch
 
 SPEC = EnvSpec("Toy-v0", obs_dim=3, goal_dim=2, action_dim=2, max_action=1.0, horizon=10)  # gamma 0.9
 CLIP = (-10.0, 0.0)  # [-1 / (1 - gamma), 0]
@@ -26,18 +27,7 @@ def make(algo="td3", workers=1, **kw):
 
 
 def batch(n=64, seed=0, n_demo=0):
-    g = torch.Generator().manual_seed(seed)
-    is_demo = None
-    if n_demo:
-        is_demo = torch.zeros(n, dtype=torch.bool)
-        is_demo[n - n_demo :] = True
-    return TensorBatch(
-        inputs=torch.randn(n, 5, generator=g),
-        next_inputs=torch.randn(n, 5, generator=g),
-        action=torch.rand(n, 2, generator=g) * 2 - 1,
-        reward=-torch.randint(0, 2, (n,), generator=g).float(),
-        is_demo=is_demo,
-    )
+    return tensor_batch(n, seed, in_dim=5, action_dim=2, n_demo=n_demo)
 
 
 def move_targets(ln, b, seed=1, head_scale=5.0, center=-4.0):
@@ -229,3 +219,41 @@ def test_target_clip_follows_the_env_reward_range():
     assert Learner(positive, cfg.agent, torch.device("cpu"), seed=0).clip_range == pytest.approx((0.0, 10.0))
     assert make("ddpg").clip_range == pytest.approx((-10.0, 0.0))  # Fetch's {-1, 0}, gamma 0.9
     assert make("ddpg", clip_return=False).clip_range is None
+
+
+def test_td3_updates_the_actor_every_second_step_ddpg_every_step():
+    td3, ddpg = make("td3"), make("ddpg")
+    assert td3.critic.n == 2 and ddpg.critic.n == 1
+    td3_actor = [("loss/actor" in td3.update(batch(seed=i))) for i in range(4)]
+    ddpg_actor = [("loss/actor" in ddpg.update(batch(seed=i))) for i in range(4)]
+    assert td3_actor == [False, True, False, True] and ddpg_actor == [True] * 4
+
+
+def test_actor_step_target_update_mode_moves_targets_after_each_actor_step():
+    ln = make("td3", target_update="actor_step")
+    before = [p.clone() for p in ln.actor_target.parameters()]
+    ln.update(batch())
+    assert all(torch.equal(a, b) for a, b in zip(before, ln.actor_target.parameters()))
+    online = [p.clone() for p in ln.actor.parameters()]
+    ln.update(batch())  # actor step -> target step, at TD3's polyak 0.995
+    for old, on, new in zip(before, ln.actor.parameters(), ln.actor_target.parameters()):
+        torch.testing.assert_close(new, 0.995 * old + 0.005 * on)
+    assert not all(torch.equal(a, b) for a, b in zip(online, ln.actor.parameters()))
+
+
+def test_twin_critics_are_independent_networks():
+    ln = make("td3")
+    q = ln.critic(batch().inputs, batch().action)
+    assert q.shape == (2, 64) and not torch.allclose(q[0], q[1])
+
+
+@pytest.mark.parametrize("precision", ["bf16", "bf16-hidden"])
+def test_bf16_learners_keep_fp32_weights_and_track_fp32(precision):
+    fp32, low = make("td3"), make("td3", precision=precision)
+    m32, mlow = fp32.update(batch()), low.update(batch())
+    assert all(p.dtype == torch.float32 for p in low.critic.parameters())
+    assert mlow["loss/critic"].item() == pytest.approx(m32["loss/critic"].item(), rel=0.05)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        q = low.critic(batch().inputs, batch().action)
+    # bf16-hidden: the critic's output layer computes in fp32 (Q is not rounded to bf16's 8 bits)
+    assert q.dtype == (torch.float32 if precision == "bf16-hidden" else torch.bfloat16)

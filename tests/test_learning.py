@@ -1,11 +1,10 @@
 """Learning tier: real FetchReach-v4 training through the CLI (the paper's recipe, 1 worker)."""
 
-import csv
 import json
 
 import pytest
 
-from tests.conftest import run_herkit
+from tests.conftest import column, run_herkit
 
 pytestmark = pytest.mark.learning
 
@@ -29,9 +28,7 @@ def test_fetch_reach_learns_within_5_epochs(tmp_path, algo):
         str(run),
     )
     assert r.returncode == 0, r.stderr
-    with open(run / "progress.csv") as f:
-        rows = list(csv.DictReader(f))
-    success = [float(row["test/success_rate"]) for row in rows]
+    success = column(run, "test/success_rate")
     assert len(success) == 5
     assert max(success) >= 0.9, f"{algo} test success per epoch: {success}"
     # The trained result: the final policy (best.pt is chosen on only 10 test episodes per epoch).
@@ -50,10 +47,8 @@ def test_an_env_that_ends_episodes_on_success_learns_through_the_cli(tmp_path):
         "--cycles", "10", "--hidden-size", "64", "--test-rollouts", "20", "--seed", "0", "--out", str(run),
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
-    with open(run / "progress.csv") as f:
-        rows = list(csv.DictReader(f))
-    success = [float(row["test/success_rate"]) for row in rows]
-    steps = [int(row["env_steps"]) for row in rows]
+    success = column(run, "test/success_rate")
+    steps = [int(s) for s in column(run, "env_steps")]
     assert max(success) >= 0.9, success
     per_epoch = [b - a for a, b in zip([0, *steps], steps)]
     assert per_epoch[-1] < 0.5 * 10 * 2 * 20  # episodes end on success, well before the 20-step limit

@@ -1,11 +1,7 @@
-import numpy as np
 import pytest
 import torch
 
 from herkit import losses
-from herkit.config import make_config, resolve
-from herkit.envs import EnvSpec
-from herkit.learner import Learner, TensorBatch
 
 
 def test_critic_target_twin_min_and_clip():
@@ -51,76 +47,3 @@ def test_critic_and_actor_loss_values():
     # -mean(q) = 2; l2 = mean(.25, 0, 1, 1) = .5625
     assert losses.actor_loss(q_pi, action, 1.0, 1.0).item() == pytest.approx(2.5625)
     assert losses.actor_loss(q_pi, 2 * action, 2.0, 0.5).item() == pytest.approx(2 + 0.5 * 0.5625)
-
-
-SPEC = EnvSpec("Toy-v0", 3, 2, 2, 1.0, 10)
-
-
-def make_learner(algo, **kw):
-    cfg = resolve(make_config({"algo": algo, "hidden_size": 16, **kw}), SPEC.horizon)
-    return Learner(SPEC, cfg.agent, torch.device("cpu"), seed=0)
-
-
-def batch(n=32, seed=0):
-    g = torch.Generator().manual_seed(seed)
-    return TensorBatch(
-        torch.randn(n, 5, generator=g),
-        torch.randn(n, 5, generator=g),
-        torch.rand(n, 2, generator=g) * 2 - 1,
-        -torch.randint(0, 2, (n,), generator=g).float(),
-    )
-
-
-def test_td3_learner_updates_actor_every_second_step_ddpg_every_step():
-    td3, ddpg = make_learner("td3"), make_learner("ddpg")
-    assert td3.critic.n == 2 and ddpg.critic.n == 1
-    td3_actor = [("loss/actor" in td3.update(batch(seed=i))) for i in range(4)]
-    ddpg_actor = [("loss/actor" in ddpg.update(batch(seed=i))) for i in range(4)]
-    assert td3_actor == [False, True, False, True] and ddpg_actor == [True] * 4
-
-
-def test_learner_target_matches_losses_by_hand():
-    """The learner's critic step uses exactly the target from the pure functions (DDPG: no noise)."""
-    ln = make_learner("ddpg")
-    b = batch()
-    with torch.no_grad():
-        next_q = ln.critic_target(b.next_inputs, ln.actor_target(b.next_inputs))
-        y = (b.reward + 0.9 * next_q[0]).clamp(-10.0, 0.0)
-        q = ln.critic(b.inputs, b.action)
-        expected = ((q[0] - y) ** 2).mean()
-    metrics = ln.update(b)
-    assert metrics["loss/critic"].item() == pytest.approx(expected.item(), rel=1e-5)
-
-
-def test_polyak_target_update():
-    ln = make_learner("td3", polyak=0.75)
-    before = [p.clone() for p in ln.critic_target.parameters()]
-    for _ in range(2):
-        ln.update(batch())
-    assert all(torch.equal(a, b) for a, b in zip(before, ln.critic_target.parameters()))  # cycle mode: untouched
-    online = [p.clone() for p in ln.critic.parameters()]
-    ln.update_targets()
-    for b0, on, new in zip(before, online, ln.critic_target.parameters()):
-        assert torch.allclose(new, 0.75 * b0 + 0.25 * on, atol=1e-6)
-
-
-def test_actor_step_target_update_mode():
-    ln = make_learner("td3", target_update="actor_step")
-    before = [p.clone() for p in ln.actor_target.parameters()]
-    ln.update(batch())
-    assert all(torch.equal(a, b) for a, b in zip(before, ln.actor_target.parameters()))
-    ln.update(batch())  # actor step -> target step
-    assert not all(torch.equal(a, b) for a, b in zip(before, ln.actor_target.parameters()))
-
-
-def test_twin_critics_are_independent_networks():
-    ln = make_learner("td3")
-    q = ln.critic(batch().inputs, batch().action)
-    assert q.shape == (2, 32) and not torch.allclose(q[0], q[1])
-
-
-def test_bf16_precision_runs_and_keeps_fp32_weights():
-    ln = make_learner("td3", precision="bf16")
-    m = ln.update(batch())
-    assert np.isfinite(m["loss/critic"].item())
-    assert all(p.dtype == torch.float32 for p in ln.critic.parameters())
