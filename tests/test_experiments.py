@@ -152,6 +152,10 @@ def test_sweep_spec_errors(tmp_path):
     missing = spec_file(tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\ndemos_from = "z"\n')
     with pytest.raises(sweep.SweepError, match="takes demos from unknown variant 'z'"):
         sweep.load(missing)
+    two = spec_file(tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\nseeds = [1, 2]\n[variants.a]\nalgo = "td3"\n')
+    assert [r.seed for r in sweep.load(two, seeds=[2]).runs] == [2]  # a sweep in parts
+    with pytest.raises(sweep.SweepError, match=r"seeds \[3\] are not among the spec's seeds \[1, 2\]"):
+        sweep.load(two, seeds=[3])
     orphan = spec_file(tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\ndemos_record = 10\n')
     with pytest.raises(sweep.SweepError, match="has demos_record but no demos_from"):
         sweep.load(orphan)

@@ -156,6 +156,9 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument("--jobs", type=int, default=None, help="runs at a time (default: the spec's, else the cores)")
     sw.add_argument("--out", default=None, help="sweep directory (default: the spec's, else runs/sweeps/NAME)")
     sw.add_argument("--dry-run", action="store_true", help="list the runs and their dependencies, then exit")
+    sw.add_argument(
+        "--seeds", type=int, nargs="+", default=None, help="only these of the spec's seeds (run a sweep in parts)"
+    )
 
     rd = sub.add_parser("render", help="video of a policy's deterministic episodes (offscreen, headless)")
     _policy_args(rd, episodes=3, episodes_help="episodes to render")
@@ -363,7 +366,11 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     if args.jobs is not None and args.jobs <= 0:
         raise UsageError(f"--jobs must be > 0, got {args.jobs}")
     spec = sweep.load(
-        Path(args.spec), Path(args.out) if args.out else None, args.jobs, log=lambda line: print(line, flush=True)
+        Path(args.spec),
+        Path(args.out) if args.out else None,
+        args.jobs,
+        log=lambda line: print(line, flush=True),
+        seeds=args.seeds,
     )
     if args.dry_run:
         for r in spec.runs:

@@ -136,8 +136,15 @@ def _targets(settings: dict[str, Any]) -> tuple[int, float | None]:
     return int(train.epochs), train.stop_at_success
 
 
-def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Callable[[str], None] = print) -> Sweep:
-    """Parse and check a spec: every env exists, every setting is known, demo dependencies are acyclic."""
+def load(
+    path: Path,
+    out: Path | None = None,
+    jobs: int | None = None,
+    log: Callable[[str], None] = print,
+    seeds: list[int] | None = None,
+) -> Sweep:
+    """Parse and check a spec: every env exists, every setting is known, demo dependencies are acyclic.
+    ``seeds``: only these of the spec's seeds (a sweep run in parts)."""
     from herkit.envs import EnvError, check_env_id
 
     spec = _read_spec(path)
@@ -145,7 +152,12 @@ def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Call
     unknown = set(spec) - {"sweep", "defaults", "variants"}
     if unknown:
         raise SweepError(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (use sweep, defaults, variants)")
-    envs, seeds, variants = head.get("envs"), head.get("seeds", [0]), spec.get("variants", {})
+    envs, variants = head.get("envs"), spec.get("variants", {})
+    if seeds is not None:
+        missing = sorted(set(seeds) - set(head.get("seeds", [0])))
+        if missing:
+            raise SweepError(f"{path}: seeds {missing} are not among the spec's seeds {head.get('seeds', [0])}")
+    seeds = seeds if seeds is not None else head.get("seeds", [0])
     if not envs or not isinstance(envs, list):
         raise SweepError(f"{path}: [sweep] needs envs = [...]")
     if not variants:
