@@ -48,7 +48,7 @@ MUTANTS: list[tuple[str, str, str, str]] = [
     ("rewards from the current achieved goal, not the next one", "her.py",
      'achieved_next = episodes["achieved_goal"][ep, t + 1]', 'achieved_next = episodes["achieved_goal"][ep, t]'),
     ("critic targets not clipped to [-1/(1-gamma), 0]", "learner.py",
-     "self.clip_range = (low * horizon + 0.0, high * horizon + 0.0) if config.clip_return else None",
+     "self.clip_range = return_range(spec, self.gamma) if config.clip_return else None",
      "self.clip_range = None"),
     ("terminal transitions bootstrapped like the others", "learner.py",
      "self.clip_range, batch.terminal)", "self.clip_range, None)"),

@@ -15,11 +15,18 @@ from gymnasium import spaces
 class PointGoalEnv(gym.Env):
     """A point on a plane moved by the action; the goal is another point; reward -1 until within reach."""
 
-    def __init__(self, distance_threshold: float = 0.1, terminate_on_success: bool = False, speed: float = 0.3):
+    def __init__(
+        self,
+        distance_threshold: float = 0.1,
+        terminate_on_success: bool = False,
+        speed: float = 0.3,
+        terminate_at_step: int | None = None,
+    ):
         box = spaces.Box(-np.inf, np.inf, (2,), np.float64)
         self.observation_space = spaces.Dict({"observation": box, "achieved_goal": box, "desired_goal": box})
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.distance_threshold, self.terminate_on_success, self.speed = distance_threshold, terminate_on_success, speed
+        self.terminate_at_step, self.steps = terminate_at_step, 0
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
@@ -31,13 +38,16 @@ class PointGoalEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
         self.pos, self.goal = self.np_random.uniform(-1, 1, 2), self.np_random.uniform(-1, 1, 2)
+        self.steps = 0
         return self._obs(), {}
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
         self.pos = np.clip(self.pos + self.speed * np.clip(action, -1, 1), -1.5, 1.5)
         reward = float(self.compute_reward(self.pos, self.goal, None))
         success = reward == 0.0
-        return self._obs(), reward, self.terminate_on_success and success, False, {"is_success": float(success)}
+        self.steps += 1
+        terminated = (self.terminate_on_success and success) or self.steps == self.terminate_at_step
+        return self._obs(), reward, terminated, False, {"is_success": float(success)}
 
 
 class NotAGoalEnv(gym.Env):

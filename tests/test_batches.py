@@ -73,3 +73,17 @@ def test_tensor_batch_is_the_normalised_transitions():
     assert np.array_equal(batch.inputs.numpy(), expected)
     assert np.array_equal(batch.next_inputs.numpy(), s.normalizer(tr.next_obs, tr.goal))
     assert np.array_equal(batch.reward.numpy(), tr.reward) and batch.is_demo is None
+
+
+def test_short_episodes_update_the_normaliser_with_their_steps_and_mark_terminal_rows():
+    s = sampler(HerConfig(replay_strategy="none"), rows=256)
+    episodes = {**tagged_episodes(4, SPEC.horizon), "lengths": np.array([3, 10, 1, 6])}
+    episodes["terminated"] = np.array([True, False, True, False])
+    s.store(episodes)
+    assert s.normalizer.goal.count == 3 + 10 + 1 + 6  # steps stored, not 4 x T
+    batch = s.next_batch()
+    tr_terminal = batch.terminal
+    assert tr_terminal is not None and set(tr_terminal.tolist()) == {0.0, 1.0}
+    fetch = sampler(rows=64)
+    fetch.store(tagged_episodes(4, SPEC.horizon))
+    assert fetch.next_batch().terminal is None  # nothing terminal: the target is Baselines' exactly

@@ -131,6 +131,9 @@ def test_episodes_that_end_on_success_keep_their_own_length(processes):
     with EnvPool(POINT, 2) as pool:  # the same env without termination runs to the time limit
         full = run_episodes(pool, spec, toward_goal, [1, 2])
     assert (full.episodes["lengths"] == spec.horizon).all() and not full.episodes["terminated"].any()
+    with EnvPool(POINT, 2, kwargs={"terminate_at_step": 20}) as pool:  # terminated exactly at the limit
+        at_limit = run_episodes(pool, spec, lambda o, g: np.zeros((len(o), 2), np.float32), [1, 2])
+    assert (at_limit.episodes["lengths"] == 20).all() and at_limit.episodes["terminated"].all()
 
 
 def test_reward_range_is_read_off_the_env():

@@ -94,9 +94,12 @@ def test_variable_length_episodes_take_their_own_rows_and_sample_within_themselv
     first = tr.episode == 1
     counts = np.bincount(tr.goal[first & (tr.t == 0), 1].astype(int), minlength=6)[1:]
     assert counts.min() > 0.85 * counts.mean()
-    # the last transition of a terminated episode is terminal, no other one
-    assert np.array_equal(tr.terminal, tr.t + 1 == length)
+    # all relabelled (prob 1): terminal where the new goal is reached (first-visit success), since this
+    # env ends episodes; the env's own termination belongs to the goal it had
+    assert np.array_equal(tr.terminal, tr.goal[:, 1] == tr.t + 1)
     assert np.array_equal(tr.obs[:, 1], tr.t) and np.array_equal(tr.next_obs[:, 1], tr.t + 1)
+    real = buf.sample(3000, "future", 0.0, toy_reward, np.random.default_rng(2))  # the episodes' own goals
+    assert np.array_equal(real.terminal, real.t + 1 == view.lengths[real.episode])
 
 
 def test_variable_length_fifo_evicts_the_oldest_and_keeps_memory_near_the_steps(spec):
@@ -131,3 +134,62 @@ def test_snapshot_of_the_episode_major_buffer_loads(spec):
     a = buf.sample(64, "future", 0.8, toy_reward, np.random.default_rng(5))
     b = fresh.sample(64, "future", 0.8, toy_reward, np.random.default_rng(5))
     assert np.array_equal(a.goal, b.goal) and np.array_equal(a.obs, b.obs) and np.array_equal(a.action, b.action)
+
+
+def test_wrapping_evicts_the_oldest_episodes_left_at_the_end_of_the_rows(spec):
+    buf = ReplayBuffer(spec, size_transitions=4 * spec.horizon)  # 24 rows
+    rng = np.random.default_rng(0)
+    lengths = [2] * 8 + [4] * 5
+    for k, n in enumerate(lengths):
+        buf.store(short(offset(tagged_episodes(1, 5), 10 * k), [n]), rng)
+    view = buf.episodes()
+    tags = [float(buf.data["obs"][s, 0]) for s in view.starts]
+    # 8 x 3 rows fill the 24; then 5-row episodes evict the oldest at the front, and at the wrap the
+    # one left at the end (70) goes before the front (80) is reused: the newest four, oldest first
+    assert tags == [90.0, 100.0, 110.0, 120.0]
+    for start, n, tag in zip(view.starts, view.lengths, tags):  # rows intact
+        assert np.array_equal(buf.data["obs"][start : start + n + 1, 0], tag + np.zeros(n + 1))
+        assert np.array_equal(buf.data["obs"][start : start + n + 1, 1], np.arange(n + 1))
+
+
+def test_full_length_draws_are_an_episode_then_a_step_as_baselines(spec):
+    buf = ReplayBuffer(spec, size_transitions=10 * spec.horizon)
+    buf.store(tagged_episodes(6, 5), np.random.default_rng(0))
+    tr = buf.sample(500, "future", 0.8, toy_reward, np.random.default_rng(7))
+    rng = np.random.default_rng(7)
+    assert np.array_equal(tr.episode, rng.integers(0, 6, size=500))
+    assert np.array_equal(tr.t, rng.integers(0, 5, size=500))
+    assert np.array_equal(tr.is_relabelled, rng.random(500) < 0.8)
+
+
+def test_snapshot_of_a_wrapped_variable_length_buffer_round_trips(spec):
+    buf = ReplayBuffer(spec, size_transitions=4 * spec.horizon)
+    rng = np.random.default_rng(0)
+    for k in range(15):  # wraps the rows several times; short episodes grow the slot table
+        eps = short(offset(tagged_episodes(1, 5), 10 * k), [1 + k % 5])
+        eps["terminated"] = np.array([k % 2 == 0])
+        buf.store(eps, rng)
+    assert buf.n_slots > 4
+    other = ReplayBuffer(spec, size_transitions=4 * spec.horizon)
+    other.load_state_arrays(buf.state_arrays())
+    a, b = buf.episodes(), other.episodes()
+    for key in ("starts", "lengths", "terminated"):
+        assert np.array_equal(getattr(a, key), getattr(b, key)), key
+    ta = buf.sample(200, "future", 0.5, toy_reward, np.random.default_rng(3))
+    tb = other.sample(200, "future", 0.5, toy_reward, np.random.default_rng(3))
+    assert (
+        np.array_equal(ta.obs, tb.obs) and np.array_equal(ta.goal, tb.goal) and np.array_equal(ta.terminal, tb.terminal)
+    )
+
+
+def test_a_full_episode_major_snapshot_keeps_its_fifo_order(spec):
+    eps = offset(tagged_episodes(4, 5), 0)
+    old = {k: eps[k] for k in ("obs", "achieved_goal", "desired_goal", "action")}
+    old["counters"] = np.asarray([4, 1, 30], np.int64)  # full, the oldest in slot 1
+    buf = ReplayBuffer(spec, size_transitions=4 * spec.horizon)
+    buf.load_state_arrays(old)
+    buf.store(offset(tagged_episodes(1, 5), 50), np.random.default_rng(0))
+    assert ids(buf) == [0.0, 50.0, 2.0, 3.0]  # the new episode replaced the oldest, as the old buffer would
+    empty = {k: v[:0] for k, v in old.items() if k != "counters"}
+    empty["counters"] = np.asarray([0, 0, 0], np.int64)
+    ReplayBuffer(spec, 100).load_state_arrays(empty)  # an empty old snapshot loads too

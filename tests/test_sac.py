@@ -18,11 +18,13 @@ from herkit.sac import SoftLearner
 from herkit.spec import EnvSpec
 from tests.test_learner import CLIP, batch
 
-SPEC = EnvSpec("Toy-v0", obs_dim=3, goal_dim=2, action_dim=2, max_action=1.0, horizon=10)  # gamma 0.9
+# max_action 2: a missing scaling by max_action shows; gamma 0.9, targets clipped to CLIP when asked.
+SPEC = EnvSpec("Toy-v0", obs_dim=3, goal_dim=2, action_dim=2, max_action=2.0, horizon=10)
 
 
 def make(algo="sac", workers=1, **kw):
-    cfg = resolve(make_config({"algo": algo, "hidden_size": 16, "n_quantiles": 5, **kw}), SPEC.horizon)
+    settings = {"algo": algo, "hidden_size": 16, "n_quantiles": 5, "clip_return": True, **kw}
+    cfg = resolve(make_config(settings), SPEC.horizon)
     demos = cfg.demos if cfg.demos.dataset else None
     learner = make_learner(SPEC, cfg.agent, torch.device("cpu"), seed=0, demos=demos, workers=workers)
     assert isinstance(learner, SoftLearner)
@@ -84,6 +86,18 @@ def test_quantile_huber_loss_by_hand():
     # deltas: q0: 0.5 (w .25, h .125), 4 (w .25, h 3.5); q1: -0.5 (w .25, h .125), 3 (w .75, h 2.5)
     expected = (0.25 * 0.125 + 0.25 * 3.5 + 0.25 * 0.125 + 0.75 * 2.5) / 4
     assert loss.item() == pytest.approx(expected)
+    # 2 critics x 2 transitions x 2 quantiles: each transition's quantiles meet only its own atoms
+    two = torch.tensor([[[0.0, 1.0], [5.0, 6.0]], [[1.0, 2.0], [5.0, 5.0]]])
+    atoms = torch.tensor([[0.5, 4.0], [5.0, 5.5]])
+    by_hand = 0.0
+    for c in range(2):
+        for b in range(2):
+            for m, tau in enumerate((0.25, 0.75)):
+                for k in range(2):
+                    d = (atoms[b, k] - two[c, b, m]).item()
+                    huber = 0.5 * d * d if abs(d) <= 1 else abs(d) - 0.5
+                    by_hand += abs(tau - (d < 0)) * huber
+    assert losses.quantile_huber_loss(two, atoms).item() == pytest.approx(by_hand / 16)
     # the gradient pushes each quantile towards its fraction of the targets
     q = quantiles.clone().requires_grad_(True)
     losses.quantile_huber_loss(q, torch.tensor([[10.0, 10.0]])).backward()
@@ -108,9 +122,10 @@ def draws(ln, *shapes):
 
 
 def sampled(actor, inputs, noise):
+    """The learner's a ~ pi(inputs) with this noise: max_action tanh(u), and the log density in [-1, 1]."""
     mean, log_std = actor.distribution(inputs)
     action, log_prob = losses.squashed_gaussian(mean, log_std, noise)
-    return action, log_prob
+    return SPEC.max_action * action, log_prob
 
 
 def test_sac_critic_step_uses_target_critics_their_min_the_current_policy_and_the_entropy_term():
@@ -158,10 +173,22 @@ def test_sac_actor_maximises_the_min_of_the_updated_critics_minus_alpha_log_pi_a
     for reduce in ("q1", "mean"):
         assert abs(actor_loss(reduce)[0] - expected) > 1e-4, reduce
     assert metrics["loss/actor"].item() == pytest.approx(expected, rel=1e-5)
+    # and the actor's gradient is that loss's, through the action and its log density (no detach)
+    a, logp_graph = sampled(actor0, b.inputs, noise)
+    loss_graph = (alpha * logp_graph - ln.critic(b.inputs, a).min(dim=0).values).mean()
+    grads = torch.autograd.grad(loss_graph, list(actor0.parameters()))
+    for p, g in zip(ln.actor.parameters(), grads):
+        torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
     assert metrics["ent/entropy"].item() == pytest.approx(-logp.mean().item(), rel=1e-5)
     # one Adam step on -(log alpha (log pi + target entropy)): up when the entropy is below -|A| = -2
     below = -logp.mean().item() < -2.0
     assert ln.log_alpha.item() == pytest.approx(log_alpha0 + (1e-3 if below else -1e-3), abs=1e-6)
+    # the target decides the direction: just above the policy's entropy alpha rises, just below it falls
+    entropy = metrics["ent/entropy"].item()
+    for offset, direction in ((0.3, 1.0), (-0.3, -1.0)):
+        other = make("sac", target_entropy=entropy + offset)
+        other.update(b)
+        assert other.log_alpha.item() == pytest.approx(log_alpha0 + direction * 1e-3, abs=1e-6), offset
 
 
 def test_fixed_entropy_coefficient_does_not_learn():
@@ -216,7 +243,12 @@ def test_soft_bc_acts_on_the_deterministic_action_filtered_by_the_actors_value(a
     settings = {"dataset": "x", "demo_batch": 8, "batch_size": 16, "q_filter": True}
     ln = make(algo, workers=2, **settings)
     twin = make(algo, workers=2, **settings)
+    with torch.no_grad():  # the second critic lower: min(Q1, Q2) and Q1 disagree, so the filter's choice shows
+        for learner in (ln, twin):
+            learner.critic.head.bias[1] -= 0.3
     b = batch(n=32, seed=6, n_demo=16)
+    _, noise = draws(ln, (32, 2), (32, 2))
+    alpha = ln.alpha
     metrics = ln.update(b)
     twin.critic.load_state_dict(ln.critic.state_dict())
     demo = b.is_demo
@@ -224,10 +256,16 @@ def test_soft_bc_acts_on_the_deterministic_action_filtered_by_the_actors_value(a
         pi = twin.actor(b.inputs[demo])  # max_action tanh(mean)
         value = twin.value
         passes = value(b.inputs[demo], b.action[demo]) > value(b.inputs[demo], pi)
+        q1 = lambda x, a: twin.critic(x, a)[0].reshape(16, -1).mean(-1)  # noqa: E731 (TD3's filter)
+        assert not torch.equal(passes, q1(b.inputs[demo], b.action[demo]) > q1(b.inputs[demo], pi))
         per_row = (pi - b.action[demo]).square().sum(-1)
+        a, logp = sampled(twin.actor, b.inputs, noise)
+        rl = (alpha * logp - value(b.inputs, a)).mean().item()
     assert 0 < passes.sum() < 16
-    assert metrics["demo/bc_loss"].item() == pytest.approx((per_row * passes).sum().item() / 2, rel=1e-5)
+    bc = (per_row * passes).sum().item() / 2
+    assert metrics["demo/bc_loss"].item() == pytest.approx(bc, rel=1e-5)
     assert metrics["demo/q_filter_pass"].item() == pytest.approx(passes.float().mean().item())
+    assert metrics["loss/actor"].item() == pytest.approx(rl + bc, rel=1e-5)  # BC is in the step's loss
 
 
 def test_soft_learner_state_round_trip_continues_identically():
@@ -247,11 +285,11 @@ def test_stochastic_policy_acts_on_its_mean_and_samples_from_rng():
     obs, goal = np.random.default_rng(0).normal(size=(6, 3)), np.random.default_rng(1).normal(size=(6, 2))
     with torch.no_grad():
         mean, log_std = ln.actor.distribution(torch.from_numpy(norm(obs, goal)))
-    np.testing.assert_allclose(policy.act(obs, goal), np.tanh(mean.numpy()), rtol=1e-6)
+    np.testing.assert_allclose(policy.act(obs, goal), SPEC.max_action * np.tanh(mean.numpy()), rtol=1e-6)
     a = policy.sample(obs, goal, np.random.default_rng(5))
     assert np.array_equal(a, policy.sample(obs, goal, np.random.default_rng(5)))  # reproducible
     noise = np.random.default_rng(5).standard_normal((6, 2))
-    np.testing.assert_allclose(a, np.tanh(mean.numpy() + np.exp(log_std.numpy()) * noise), rtol=1e-5)
+    np.testing.assert_allclose(a, SPEC.max_action * np.tanh(mean.numpy() + np.exp(log_std.numpy()) * noise), rtol=1e-5)
     back = Policy.from_state_dict(policy.state_dict())
     np.testing.assert_array_equal(back.act(obs, goal), policy.act(obs, goal))  # the Gaussian actor survives saving
     td3 = Policy(make_learner(SPEC, resolve(make_config({"hidden_size": 16}), 10).agent, torch.device("cpu"), 0).actor,
@@ -273,3 +311,29 @@ def test_terminal_transitions_are_not_bootstrapped_by_sac():
         y = (b.reward + 0.9 * (1 - terminal) * (v - alpha * logp)).clamp(*CLIP)
         expected = (ln.critic(b.inputs, b.action) - y).square().mean().item()
     assert ln.update(b)["loss/critic"].item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_tqc_terminal_atoms_are_the_reward_and_atoms_are_clipped_at_both_ends():
+    ln = make("tqc")
+    b = batch(seed=10)
+    move_critic_targets(ln, b, scale=4.0, center=-2.0)
+    terminal = (torch.arange(64) % 2 == 0).float()
+    b = TensorBatch(b.inputs, b.next_inputs, b.action, b.reward, terminal=terminal)
+    (noise,) = draws(ln, (64, 2))
+    alpha = ln.alpha
+    with torch.no_grad():
+        a, logp = sampled(ln.actor, b.next_inputs, noise)
+        pooled = ln.critic_target(b.next_inputs, a).permute(1, 0, 2).reshape(64, 10).sort(dim=-1).values[:, :6]
+        raw = b.reward[:, None] + 0.9 * (1 - terminal[:, None]) * (pooled - alpha * logp[:, None])
+        y = raw.clamp(*CLIP)
+        assert (raw > 0).any() and (raw < -10).any()  # both ends of the clip are in play
+        assert torch.equal(y[terminal > 0], b.reward[terminal > 0, None].expand(-1, 6))
+        expected = losses.quantile_huber_loss(ln.critic(b.inputs, b.action), y).item()
+    assert ln.update(b)["loss/critic"].item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_soft_learners_do_not_clip_targets_unless_asked():
+    cfg = resolve(make_config({"algo": "sac"}), 50)
+    assert cfg.agent.clip_return is False and cfg.agent.action_l2 == 0.0
+    td3 = resolve(make_config({"algo": "td3"}), 50)
+    assert td3.agent.clip_return is True and td3.agent.action_l2 == 1.0

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 
 from herkit.config import HerConfig
+from herkit.errors import TrainingError
 from herkit.her import Transitions, as_rows, concat_transitions, sample_transitions
 from herkit.learner import TensorBatch
 from herkit.normalizer import InputNormalizer, Reduce
@@ -48,7 +49,10 @@ class BatchSampler:
 
     def store(self, episodes: Mapping[str, np.ndarray]) -> None:
         """Add new episodes to the replay buffer and the normaliser."""
-        self.buffer.store(episodes, self.rng)
+        try:
+            self.buffer.store(episodes, self.rng)
+        except ValueError as exc:  # e.g. random overwrite with episodes that ended early
+            raise TrainingError(str(exc)) from None
         self.update_normalizer(episodes)
 
     def update_normalizer(self, episodes: Mapping[str, np.ndarray]) -> None:

@@ -32,6 +32,7 @@ DEPRECATED_FLAGS = {
 
 def _add_config_flags(parser: argparse.ArgumentParser) -> None:
     import dataclasses
+    import typing
 
     from herkit.config import SECTIONS, Config
 
@@ -43,7 +44,7 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
             default = getattr(getattr(defaults, section), f.name)
             shown = f.metadata["auto"] or default
             help_text = f"{f.metadata['help']} [default: {shown}]".replace("%", "%%")
-            if isinstance(default, bool):
+            if typing.get_type_hints(cls)[f.name] is bool:  # also a bool decided by resolve() (auto)
                 group.add_argument(
                     flag, dest=f.name, action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS, help=help_text
                 )

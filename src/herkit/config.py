@@ -159,9 +159,11 @@ class AgentConfig:
         0.01, "normaliser std floor: std = sqrt(max(eps^2, var))", range=POSITIVE, baselines="norm_eps"
     )
     clip_return: bool = _f(
-        True,
+        None,
         "clip critic targets to the discounted range of the env's sparse rewards: [-1/(1-gamma), 0] for Fetch's "
         "{-1, 0}, [0, 1/(1-gamma)] for {0, 1} (turn it off for dense rewards)",
+        auto="ddpg, td3 on (Baselines); sac, tqc off (their soft values add an entropy bonus of either sign, "
+        "so the rewards' range is not theirs)",
         baselines="clip_return",
     )
     n_critics: int = _f(
@@ -556,6 +558,7 @@ def resolve(config: Config, horizon: int) -> Config:
         target_noise=pick(a.target_noise, 0.2 if td3 else 0.0),
         policy_delay=pick(a.policy_delay, 2 if td3 else 1),
         action_l2=pick(a.action_l2, 1.0 if deterministic else 0.0),
+        clip_return=pick(a.clip_return, deterministic),
     )
     train = dataclasses.replace(
         t, cycles=pick(t.cycles, 10 if reach else 50), workers=pick(t.workers, 1 if reach else 4)

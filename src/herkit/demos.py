@@ -130,6 +130,22 @@ def select(demos: DemoSet, mask: np.ndarray) -> DemoSet:
     )
 
 
+def fit_horizon(demos: DemoSet, horizon: int) -> DemoSet:
+    """Pad a demo set's episodes to an env's time limit (a dataset whose episodes all ended early
+    does not know it), repeating each episode's last rows; longer episodes are an error."""
+    if demos.horizon == horizon or demos.n_episodes == 0:
+        return demos
+    if demos.horizon > horizon or int(demos.lengths.max()) > horizon:
+        raise DemoError(f"demo episodes of up to {int(demos.lengths.max())} steps do not fit a time limit of {horizon}")
+    extra = horizon - demos.horizon
+
+    def pad(x: np.ndarray) -> np.ndarray:
+        return np.concatenate([x, np.repeat(x[:, -1:], extra, axis=1)], axis=1)
+
+    episodes = {k: pad(v) if k in EPISODE_KEYS else v for k, v in demos.episodes.items()}
+    return replace(demos, episodes=episodes, rewards=pad(demos.rewards))
+
+
 # ----------------------------------------------------------------------- checks
 def check(demos: DemoSet, spec: EnvSpec | None = None, source: str = "demos") -> None:
     """Refuse empty, non-finite, or (given ``spec``) incompatible demo sets, naming what is wrong."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -62,10 +63,20 @@ class EpisodeRows:
     def n_episodes(self) -> int:
         return int(self.starts.shape[0])
 
-    @property
+    @cached_property
     def full_length(self) -> bool:
         """Every episode runs to the time limit (the fixed-length case: Fetch)."""
         return bool(np.all(self.lengths == self.horizon))
+
+    @cached_property
+    def ends(self) -> np.ndarray:
+        """Cumulative lengths: transition k of all is in the first episode whose end exceeds k."""
+        return np.cumsum(self.lengths)
+
+    @cached_property
+    def env_terminates(self) -> bool:
+        """The env ended at least one of these episodes itself (on success, for a goal env)."""
+        return bool(self.terminated.any())
 
 
 def as_rows(episodes: Mapping[str, Any]) -> EpisodeRows:
@@ -115,6 +126,7 @@ def sample_transitions(
     replay_prob: float,
     reward_fn: RewardFn,
     rng: np.random.Generator,
+    success_reward: float | None = None,
 ) -> Transitions:
     """Sample ``batch_size`` transitions uniformly from the stored episodes' transitions.
 
@@ -122,6 +134,11 @@ def sample_transitions(
     goal of the same episode chosen by ``strategy`` (``futureactual``: half of them by
     a desired goal of a random stored transition instead); rewards are then recomputed
     with the env's vectorised reward from the *next* achieved goal.
+
+    Terminal transitions: the last of an episode the env terminated, with its own goal. The env's
+    termination belongs to that goal, so a relabelled transition is terminal instead when it
+    reaches its new goal (``reward == success_reward``), in envs that end episodes (first-visit
+    success, as spitis/mrl): every reached goal then ends the episode alike, whatever its goal.
     """
     n = episodes.n_episodes
     if n <= 0:
@@ -155,8 +172,22 @@ def sample_transitions(
         is_relabelled=relabel,
         episode=ep,
         t=t,
-        terminal=episodes.terminated[ep] & (t + 1 == episodes.lengths[ep]),
+        terminal=_terminal(episodes, ep, t, relabel, reward, success_reward),
     )
+
+
+def _terminal(
+    episodes: EpisodeRows,
+    ep: np.ndarray,
+    t: np.ndarray,
+    relabel: np.ndarray,
+    reward: np.ndarray,
+    success_reward: float | None,
+) -> np.ndarray:
+    terminal = episodes.terminated[ep] & (t + 1 == episodes.lengths[ep]) & ~relabel
+    if success_reward is not None and episodes.env_terminates:
+        terminal |= relabel & (reward == success_reward)
+    return terminal
 
 
 def _draw(
@@ -166,7 +197,7 @@ def _draw(
     else a transition among all stored ones, so that long episodes are drawn as often as their steps."""
     if fixed:
         return rng.integers(0, episodes.n_episodes, size=batch_size), rng.integers(0, episodes.horizon, size=batch_size)
-    ends = np.cumsum(episodes.lengths)
+    ends = episodes.ends
     k = rng.integers(0, int(ends[-1]), size=batch_size)
     ep = np.searchsorted(ends, k, side="right")
     return ep, k - (ends[ep] - episodes.lengths[ep])

@@ -23,7 +23,7 @@ import torch
 from torch import nn
 
 from herkit import losses
-from herkit.config import AUTO, AgentConfig, DemoConfig
+from herkit.config import AUTO, AgentConfig, ConfigError, DemoConfig
 from herkit.networks import Actor, Critics
 from herkit.spec import EnvSpec
 
@@ -51,6 +51,18 @@ class TensorBatch:
     reward: torch.Tensor
     is_demo: torch.Tensor | None = None  # bool (batch,): rows from the demo buffer
     terminal: torch.Tensor | None = None  # float (batch,): 1 where the env terminated after the transition
+
+
+def return_range(spec: EnvSpec, gamma: float) -> tuple[float, float]:
+    """Returns lie between the discounted sums of the lowest and of the highest reward (Fetch: [-50, 0])."""
+    low, high = min(spec.reward_range[0], 0.0), max(spec.reward_range[1], 0.0)
+    if low == high:
+        raise ConfigError(
+            f"{spec.env_id}: every probed state already reached its goal, so the reward of an unreached goal is "
+            "unknown and targets cannot be clipped; train with --no-clip-return"
+        )
+    horizon = 1.0 / (1.0 - gamma)
+    return low * horizon + 0.0, high * horizon + 0.0
 
 
 def behaviour_cloning(
@@ -141,10 +153,7 @@ class Learner:
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed + 1)
         self.gamma = float(config.gamma)
-        # Returns lie between the discounted sums of the lowest and of the highest reward (Fetch: [-50, 0]).
-        low, high = min(spec.reward_range[0], 0.0), max(spec.reward_range[1], 0.0)
-        horizon = 1.0 / (1.0 - self.gamma)
-        self.clip_range = (low * horizon + 0.0, high * horizon + 0.0) if config.clip_return else None
+        self.clip_range = return_range(spec, self.gamma) if config.clip_return else None
         self.updates = 0
         bf16 = config.precision in ("bf16", "bf16-hidden")
         self._autocast: Any = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if bf16 else nullcontext

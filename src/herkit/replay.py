@@ -69,8 +69,8 @@ class ReplayBuffer:
         return int(self.start.shape[0])
 
     def _live_slots(self) -> np.ndarray:
-        """Live slots in sampling order: slot i while all slots are live (as an episode-major buffer
-        indexes them), else the ring from the oldest."""
+        """Live slots in sampling order: slot index order while all slots are live (as an episode-major
+        buffer indexes them; not age order then), else the ring from the oldest."""
         if self.n_stored == self.n_slots:
             return np.arange(self.n_slots)
         return (self.first + np.arange(self.n_stored)) % self.n_slots
@@ -108,7 +108,9 @@ class ReplayBuffer:
         if full.all() and n > self.capacity:  # only the newest episodes fit
             keep = keep[-self.capacity :]
         if self.overwrite == "random" and not full.all():
-            raise ValueError("buffer_overwrite random needs full-length episodes; this env ended one early: use fifo")
+            raise ValueError(
+                "buffer_overwrite random needs full-length episodes, and this env ended one early: use fifo"
+            )
         random_slots = None
         if self.overwrite == "random":
             free = min(len(keep), self.n_slots - self.n_stored)
@@ -170,7 +172,8 @@ class ReplayBuffer:
         reward_fn: RewardFn,
         rng: np.random.Generator,
     ) -> Transitions:
-        return sample_transitions(self.episodes(), batch_size, strategy, replay_prob, reward_fn, rng)
+        success = self.spec.reward_range[1]  # the reward of a reached goal: relabelled terminals
+        return sample_transitions(self.episodes(), batch_size, strategy, replay_prob, reward_fn, rng, success)
 
     def state_arrays(self) -> dict[str, np.ndarray]:
         """The stored rows, the slot table and the counters, as plain arrays (np.savez, no pickle)."""
@@ -212,7 +215,7 @@ def _from_episode_major(arrays: Mapping[str, np.ndarray], spec: EnvSpec, capacit
         a = np.asarray(arrays[key])
         if a.shape[1] == spec.horizon:  # desired goals and actions: T rows, padded to T + 1
             a = np.concatenate([a, np.zeros_like(a[:, :1])], axis=1)
-        out[key] = a.reshape(n_stored * rows, -1)
+        out[key] = a.reshape(n_stored * rows, a.shape[-1])
     out["slot_start"] = np.arange(capacity, dtype=np.int64) * rows
     out["slot_length"] = np.where(np.arange(capacity) < n_stored, spec.horizon, 0).astype(np.int64)
     out["slot_terminated"] = np.zeros(capacity, bool)

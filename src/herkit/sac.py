@@ -11,8 +11,9 @@ Q-filter, exact resume.
 Where herkit differs from SB3's SAC and sb3-contrib's TQC, on purpose:
 
 - targets move by herkit's recipe (Polyak 0.95 once per cycle; ``--target-update actor_step`` for
-  SB3's every step, with 0.995) and critic targets are clipped to the return range (SB3 clips neither);
-- the critic loss is the mean over critics (SB3: half the sum; Adam does not care about the scale);
+  SB3's every step, with 0.995); like SB3, the targets are not clipped by default (the soft value
+  adds an entropy bonus of either sign to the return), ``--clip-return`` clips them (TQC's atoms too);
+- SAC's critic loss is the mean over critics (SB3: half their sum; Adam does not care about the scale);
 - one update does the critic step, then the actor step, then the temperature step with the actor
   step's log-probabilities (SB3 steps the temperature first);
 - the BC loss (with demos) acts on the deterministic action max_action * tanh(mean), and the Q-filter
@@ -34,7 +35,7 @@ from torch import nn
 
 from herkit import losses
 from herkit.config import AUTO, AgentConfig, DemoConfig
-from herkit.learner import TensorBatch, behaviour_cloning, frozen
+from herkit.learner import TensorBatch, behaviour_cloning, frozen, return_range
 from herkit.networks import Critics, GaussianActor
 from herkit.spec import EnvSpec
 
@@ -82,9 +83,7 @@ class SoftLearner:
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed + 1)
         self.gamma = float(config.gamma)
-        low, high = min(spec.reward_range[0], 0.0), max(spec.reward_range[1], 0.0)
-        horizon = 1.0 / (1.0 - self.gamma)
-        self.clip_range = (low * horizon + 0.0, high * horizon + 0.0) if config.clip_return else None
+        self.clip_range = return_range(spec, self.gamma) if config.clip_return else None
         self.updates = 0
         bf16 = config.precision in ("bf16", "bf16-hidden")
         self._autocast: Any = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if bf16 else nullcontext

@@ -130,7 +130,8 @@ class Trainer:
         self.demo_set: demos.DemoSet | None = None
         demo_buffer = None
         if cfg.demos.dataset:
-            self.demo_set = demos.load(cfg.demos.dataset, cfg.demos.allow_pickle, self.spec.env_id, self.reward_fn)
+            loaded = demos.load(cfg.demos.dataset, cfg.demos.allow_pickle, self.spec.env_id, self.reward_fn)
+            self.demo_set = demos.fit_horizon(loaded, self.spec.horizon)
             demos.check(self.demo_set, self.spec, source=f"demos {cfg.demos.dataset}")
             lengths = self.demo_set.lengths
             demo_buffer = ReplayBuffer(self.spec, int(lengths.sum()), rows=int((lengths + 1).sum()))
