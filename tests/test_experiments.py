@@ -156,6 +156,17 @@ def test_sweep_spec_errors(tmp_path):
     assert [r.seed for r in sweep.load(two, seeds=[2]).runs] == [2]  # a sweep in parts
     with pytest.raises(sweep.SweepError, match=r"seeds \[3\] are not among the spec's seeds \[1, 2\]"):
         sweep.load(two, seeds=[3])
+    chain = spec_file(
+        tmp_path,
+        '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.t]\n[variants.u]\n[variants.s]\ndemos_from = "t"\n'
+        '[variants.r]\ndemos_from = "t"\ndemos_record = 5\n',
+    )
+    part = sweep.load(chain, variants_only=["s"]).runs
+    assert [r.variant for r in part] == ["t", "s"] and part[1].teacher is part[0]  # the teacher comes along
+    assert part[0].settings["record_demos"] is True  # as in the whole spec: a later full run resumes it
+    assert [r.variant for r in sweep.load(chain, variants_only=["u"]).runs] == ["u"]
+    with pytest.raises(sweep.SweepError, match=r"variants \['x'\] are not among the spec's \['r', 's', 't', 'u'\]"):
+        sweep.load(chain, variants_only=["x"])
     orphan = spec_file(tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\ndemos_record = 10\n')
     with pytest.raises(sweep.SweepError, match="has demos_record but no demos_from"):
         sweep.load(orphan)
@@ -252,7 +263,7 @@ def test_sweep_interrupt_checkpoints_its_runs_and_resumes(tmp_path, sig):
     epochs = len((run / "progress.csv").read_text().splitlines()) - 1
     assert 1 <= epochs < 30
     again = sweep.load(spec, out, jobs=1, log=lambda line: None)
-    assert again.runs[0].epochs_done() == epochs and "--resume" in sweep._command(again.runs[0], 1)
+    assert again.runs[0].epochs_done() == epochs and "--resume" in sweep._command(again.runs[0])
 
 
 def alive(pid):

@@ -160,6 +160,13 @@ def build_parser() -> argparse.ArgumentParser:
     sw.add_argument(
         "--seeds", type=int, nargs="+", default=None, help="only these of the spec's seeds (run a sweep in parts)"
     )
+    sw.add_argument(
+        "--variants",
+        nargs="+",
+        default=None,
+        metavar="NAME",
+        help="only these of the spec's variants, with the teachers they take demos from",
+    )
 
     rd = sub.add_parser("render", help="video of a policy's deterministic episodes (offscreen, headless)")
     _policy_args(rd, episodes=3, episodes_help="episodes to render")
@@ -372,6 +379,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
         args.jobs,
         log=lambda line: print(line, flush=True),
         seeds=args.seeds,
+        variants_only=args.variants,
     )
     if args.dry_run:
         for r in spec.runs:

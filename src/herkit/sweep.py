@@ -142,9 +142,11 @@ def load(
     jobs: int | None = None,
     log: Callable[[str], None] = print,
     seeds: list[int] | None = None,
+    variants_only: list[str] | None = None,
 ) -> Sweep:
     """Parse and check a spec: every env exists, every setting is known, demo dependencies are acyclic.
-    ``seeds``: only these of the spec's seeds (a sweep run in parts)."""
+    ``seeds``: only these of the spec's seeds; ``variants_only``: only these variants and the teachers
+    they take demos from (a sweep run in parts; each run's settings are those of the whole spec)."""
     from herkit.envs import EnvError, check_env_id
 
     spec = _read_spec(path)
@@ -192,6 +194,17 @@ def load(
             make_config({**defaults, **flatten({k: x for k, x in v.items() if k not in SWEEP_KEYS}, source=name)})
         except ConfigError as exc:
             raise SweepError(f"{path}: variant {name!r}: {exc}") from None
+    wanted = set(variants)
+    if variants_only is not None:
+        unknown = sorted(set(variants_only) - set(variants))
+        if unknown:
+            raise SweepError(f"{path}: variants {unknown} are not among the spec's {sorted(variants)}")
+        wanted = set()
+        for name in variants_only:  # a student needs its teacher's run, and that one its own
+            node: str | None = name
+            while node is not None and node not in wanted:
+                wanted.add(node)
+                node = teachers.get(node)
     out = out or Path(head.get("out", Path("runs") / "sweeps" / path.stem))
     runs: dict[tuple[str, str, int], SweepRun] = {}
     order = sorted(variants, key=lambda n: n in teachers)  # teachers first
@@ -217,7 +230,8 @@ def load(
                         source = run.teacher.out / f"demos-{which}-{episodes}"
                     run.settings["dataset"] = str(source)
                 runs[(env, name, int(seed))] = run
-    return Sweep(list(runs.values()), out, jobs or int(head.get("jobs", available_cores())), path, log)
+    chosen = [run for run in runs.values() if run.variant in wanted]
+    return Sweep(chosen, out, jobs or int(head.get("jobs", available_cores())), path, log)
 
 
 def _command(run: SweepRun) -> list[str]:
