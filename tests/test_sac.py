@@ -180,6 +180,8 @@ def test_sac_actor_maximises_the_min_of_the_updated_critics_minus_alpha_log_pi_a
     for p, g in zip(ln.actor.parameters(), grads):
         torch.testing.assert_close(p.grad, g, rtol=1e-4, atol=1e-6)
     assert metrics["ent/entropy"].item() == pytest.approx(-logp.mean().item(), rel=1e-5)
+    # metrics are detached: a metric holding the actor's graph would keep it alive until logged
+    assert not any(m.requires_grad for m in metrics.values()), [k for k, m in metrics.items() if m.requires_grad]
     # one Adam step on -(log alpha (log pi + target entropy)): up when the entropy is below -|A| = -2
     below = -logp.mean().item() < -2.0
     assert ln.log_alpha.item() == pytest.approx(log_alpha0 + (1e-3 if below else -1e-3), abs=1e-6)
@@ -266,6 +268,7 @@ def test_soft_bc_acts_on_the_deterministic_action_filtered_by_the_actors_value(a
     assert metrics["demo/bc_loss"].item() == pytest.approx(bc, rel=1e-5)
     assert metrics["demo/q_filter_pass"].item() == pytest.approx(passes.float().mean().item())
     assert metrics["loss/actor"].item() == pytest.approx(rl + bc, rel=1e-5)  # BC is in the step's loss
+    assert not any(m.requires_grad for m in metrics.values())
 
 
 def test_soft_learner_state_round_trip_continues_identically():
