@@ -9,10 +9,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from herkit.envs import EnvSpec
 
 ROOT = Path(__file__).resolve().parents[1]
+
+# No per-example deadline: on a 2-core machine shared with a training run an example can take longer
+# than hypothesis's 200 ms, and a deadline failure there says nothing about the code.
+settings.register_profile("herkit", deadline=None)
+settings.load_profile("herkit")
 
 
 def herkit_cmd(*args: str) -> list[str]:
