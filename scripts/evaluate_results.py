@@ -30,7 +30,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("root", type=Path, help="a directory holding RUN/policy.pt files (searched recursively)")
     parser.add_argument("--episodes", type=int, default=100)
-    parser.add_argument("--seed", type=int, default=20261214, help="evaluation seed (herkit salts it apart from training's)")
+    parser.add_argument("--seed", type=int, default=20261214, help="evaluation seed (salted apart from training)")
     parser.add_argument("--json", type=Path, default=None, help="where to write the results")
     args = parser.parse_args()
 
