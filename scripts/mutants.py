@@ -46,7 +46,7 @@ MUTANTS: list[tuple[str, str, str, str]] = [
     ("off-by-one 'future' index that can pick the current step", "her.py",
      "t + 1 + np.floor(rng.random(t.shape) * (horizon - t))", "t + np.floor(rng.random(t.shape) * (horizon - t + 1))"),
     ("rewards from the current achieved goal, not the next one", "her.py",
-     'achieved_next = episodes["achieved_goal"][ep, t + 1]', 'achieved_next = episodes["achieved_goal"][ep, t]'),
+     "achieved_next = episodes.achieved_goal[row + 1]", "achieved_next = episodes.achieved_goal[row]"),
     ("critic targets not clipped to [-1/(1-gamma), 0]", "learner.py",
      "self.clip_range = return_range(spec, self.gamma) if config.clip_return else None",
      "self.clip_range = None"),
@@ -58,7 +58,7 @@ MUTANTS: list[tuple[str, str, str, str]] = [
      "    return per_row.sum()\n",
      "    return per_row.sum() / (mask.sum().clamp(min=1) if mask is not None else per_row.numel())\n"),
     ("BC summed over all demo rows, not per worker (the old --workers bug)", "learner.py",
-     "mask) / self.workers", "mask)"),
+     "mask) / workers", "mask)"),
     ("normaliser statistics from the original goals, not the HER-relabelled ones", "batches.py",
      "tr = sample_transitions(rows, n_steps, h.replay_strategy, h.replay_prob, self.reward_fn, self.rng)",
      "tr = sample_transitions(rows, n_steps, h.replay_strategy, 0.0, self.reward_fn, self.rng)"),
@@ -111,6 +111,11 @@ def run_mutant(index: int, tmp: Path) -> tuple[bool, str, float]:
 
 def main() -> int:
     chosen = [int(a) for a in sys.argv[1:]] or list(range(len(MUTANTS)))
+    for i in chosen:  # every mutant's text must still be in the code before any of them runs
+        what, name, right, _ = MUTANTS[i]
+        count = (ROOT / "src" / "herkit" / name).read_text().count(right)
+        if count != 1:
+            raise SystemExit(f"mutant {i} ({what}): the right text occurs {count} times in {name}; update it")
     survivors = 0
     with tempfile.TemporaryDirectory(prefix="herkit-mutants-") as tmp:
         for i in chosen:
