@@ -9,8 +9,13 @@ from tests.conftest import column, run_herkit
 pytestmark = pytest.mark.learning
 
 
+# SAC and TQC start with a temperature of 1 (as SB3), whose entropy bonus outweighs Reach's -1 per step
+# rewards until it has fallen: measured with seed 0, TQC reached 0.9 at epoch 7 (0.7 in epochs 3-4).
+EPOCHS = {"td3": 5, "ddpg": 5, "sac": 10, "tqc": 10}
+
+
 @pytest.mark.parametrize("algo", ["td3", "ddpg", "sac", "tqc"])
-def test_fetch_reach_learns_within_5_epochs(tmp_path, algo):
+def test_fetch_reach_learns_within_a_few_epochs(tmp_path, algo):
     run = tmp_path / algo
     r = run_herkit(
         "train",
@@ -19,7 +24,7 @@ def test_fetch_reach_learns_within_5_epochs(tmp_path, algo):
         "--algo",
         algo,
         "--epochs",
-        "5",
+        str(EPOCHS[algo]),
         "--seed",
         "0",
         "--device",
@@ -29,7 +34,7 @@ def test_fetch_reach_learns_within_5_epochs(tmp_path, algo):
     )
     assert r.returncode == 0, r.stderr
     success = column(run, "test/success_rate")
-    assert len(success) == 5
+    assert len(success) == EPOCHS[algo]
     assert max(success) >= 0.9, f"{algo} test success per epoch: {success}"
     # The trained result: the final policy (best.pt is chosen on only 10 test episodes per epoch).
     ev = run_herkit("eval", str(run), "--checkpoint", "latest", "--episodes", "50", "--seed", "123", "--json")

@@ -150,7 +150,8 @@ class SoftLearner:
             if self.learn_alpha:
                 self._step(self.alpha_opt, losses.temperature_loss(self.log_alpha, log_prob, self.target_entropy),
                            [self.log_alpha])  # fmt: skip
-            metrics.update({"loss/actor": actor_loss.detach(), "ent/alpha": alpha, "ent/entropy": -log_prob.detach().mean()})
+            entropy = -log_prob.detach().mean()
+            metrics.update({"loss/actor": actor_loss.detach(), "ent/alpha": alpha, "ent/entropy": entropy})
             if cfg.target_update == "actor_step":
                 self.update_targets()
         return metrics

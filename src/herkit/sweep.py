@@ -196,15 +196,15 @@ def load(
             raise SweepError(f"{path}: variant {name!r}: {exc}") from None
     wanted = set(variants)
     if variants_only is not None:
-        unknown = sorted(set(variants_only) - set(variants))
-        if unknown:
-            raise SweepError(f"{path}: variants {unknown} are not among the spec's {sorted(variants)}")
+        strangers = sorted(set(variants_only) - set(variants))
+        if strangers:
+            raise SweepError(f"{path}: variants {strangers} are not among the spec's {sorted(variants)}")
         wanted = set()
         for name in variants_only:  # a student needs its teacher's run, and that one its own
-            node: str | None = name
-            while node is not None and node not in wanted:
-                wanted.add(node)
-                node = teachers.get(node)
+            chain: str | None = name
+            while chain is not None and chain not in wanted:
+                wanted.add(chain)
+                chain = teachers.get(chain)
     out = out or Path(head.get("out", Path("runs") / "sweeps" / path.stem))
     runs: dict[tuple[str, str, int], SweepRun] = {}
     order = sorted(variants, key=lambda n: n in teachers)  # teachers first
