@@ -269,3 +269,19 @@ def test_sweep_run_finished_by_epochs_or_by_reaching_its_success_target(tmp_path
     assert not run.finished()  # 2 of 5 epochs
     run.target = 2
     assert run.finished()
+
+
+def test_sweep_runs_get_a_core_share_not_a_thread_count(tmp_path, monkeypatch):
+    from herkit.machine import CORES_VARIABLE, available_cores
+
+    run = sweep.SweepRun("FetchReach-v4", "v", 1, tmp_path / "r", {"env_id": "FetchReach-v4", "overlap_rollouts": True})
+    run.out.mkdir()
+    cmd = sweep._command(run)
+    # No --threads: the run picks its threads within its cores (with overlap, one fewer for the rollouts).
+    assert "--threads" not in cmd and cmd[cmd.index("--out") + 1] == str(run.out)
+    assert "overlap_rollouts = true" in (run.out / "sweep_config.toml").read_text()
+    machine = available_cores()
+    monkeypatch.setenv(CORES_VARIABLE, "1")
+    assert available_cores() == 1
+    monkeypatch.setenv(CORES_VARIABLE, str(machine + 5))
+    assert available_cores() == machine  # never more than the affinity mask

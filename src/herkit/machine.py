@@ -11,9 +11,16 @@ if TYPE_CHECKING:
     import torch
 
 
+# A sweep tells each run how many cores are its own (``jobs`` runs share the machine); the run then
+# picks its torch threads and rollout processes within them, as on a machine of that size.
+CORES_VARIABLE = "HERKIT_CORES"
+
+
 def available_cores() -> int:
-    """CPU cores this process may run on (its affinity mask, not the machine's count)."""
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    """CPU cores this process may use: its affinity mask, or fewer if HERKIT_CORES says so."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    share = os.environ.get(CORES_VARIABLE, "")
+    return max(1, min(cores, int(share))) if share.isdigit() else cores
 
 
 def resolve_device(name: str) -> torch.device:

@@ -22,6 +22,7 @@ Running the same sweep again skips finished runs and resumes interrupted ones.
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import sys
@@ -35,7 +36,7 @@ from typing import Any
 from herkit.config import ConfigError, flatten, make_config
 from herkit.errors import HerkitError
 from herkit.logger import read_progress
-from herkit.machine import available_cores
+from herkit.machine import CORES_VARIABLE, available_cores
 from herkit.rundir import RunDir
 
 RUN_INFO = "sweep_run.json"
@@ -182,33 +183,27 @@ def load(path: Path, out: Path | None = None, jobs: int | None = None, log: Call
     return Sweep(list(runs.values()), out, jobs or int(head.get("jobs", available_cores())), path, log)
 
 
-def _command(run: SweepRun, threads: int) -> list[str]:
+def _command(run: SweepRun) -> list[str]:
     base = [sys.executable, "-m", "herkit", "train"]
-    threads = max(1, threads // int(run.settings.get("processes") or 1))  # --threads is per process
     if RunDir(run.out).has_checkpoint():
         run.resumed = True
-        return [
-            *base,
-            "--resume",
-            str(run.out),
-            "--epochs",
-            str(run.target),
-            "--threads",
-            str(threads),
-        ]
+        return [*base, "--resume", str(run.out), "--epochs", str(run.target)]
     config = run.out / "sweep_config.toml"
     lines = [f"{k} = {json.dumps(v)}" for k, v in run.settings.items() if v is not None]
     config.write_text("\n".join(lines) + "\n")
-    return [*base, "--config", str(config), "--out", str(run.out), "--threads", str(threads)]
+    return [*base, "--config", str(config), "--out", str(run.out)]
 
 
-def _start(run: SweepRun, threads: int) -> None:
+def _start(run: SweepRun, cores: int) -> None:
+    """Start the run's ``herkit train`` with ``cores`` cores to itself: it chooses its threads and
+    rollout processes within them as it would on a machine of that size (CORES_VARIABLE)."""
     run.out.mkdir(parents=True, exist_ok=True)
     (run.out / RUN_INFO).write_text(json.dumps({"variant": run.variant, "env_id": run.env_id, "seed": run.seed}))
     log = open(run.out / "sweep.log", "a")  # noqa: SIM115 (closed when the run ends)
     # Own session: a terminal's Ctrl-C reaches the sweep only, which forwards it once (a second
     # SIGINT would make the run stop without finishing its cycle).
-    run.process = subprocess.Popen(_command(run, threads), stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    env = {**os.environ, CORES_VARIABLE: str(cores)}
+    run.process = subprocess.Popen(_command(run), stdout=log, stderr=subprocess.STDOUT, start_new_session=True, env=env)
     run.process.log = log
     run.state, run.started = "running", time.time()
 
@@ -247,9 +242,9 @@ def run(sweep: Sweep, poll_s: float = 1.0) -> int:
     done_before = sum(r.state == "done" for r in sweep.runs)
     if done_before:
         sweep.log(f"skipping {done_before} finished run(s)")
-    threads = max(1, available_cores() // max(1, sweep.jobs))  # never oversubscribe the cores
+    cores = max(1, available_cores() // max(1, sweep.jobs))  # never oversubscribe the machine
     try:
-        _schedule(sweep, threads, poll_s)
+        _schedule(sweep, cores, poll_s)
     except KeyboardInterrupt:
         _stop_running(sweep)
         _write_summary(sweep)
@@ -282,7 +277,7 @@ def _stop_running(sweep: Sweep, grace_s: float = 600.0) -> None:
         sweep.log(f"{r.name}: interrupted at epoch {r.epochs_done()}/{r.target}")
 
 
-def _schedule(sweep: Sweep, threads: int, poll_s: float) -> None:
+def _schedule(sweep: Sweep, cores: int, poll_s: float) -> None:
     last = ""
     while any(r.state in ("queued", "running") for r in sweep.runs):
         for r in sweep.runs:
@@ -301,7 +296,7 @@ def _schedule(sweep: Sweep, threads: int, poll_s: float) -> None:
             if sum(x.state == "running" for x in sweep.runs) >= sweep.jobs:
                 break
             if r.state == "queued" and sweep.ready(r):
-                _start(r, threads)
+                _start(r, cores)
                 sweep.log(f"{r.name}: {'resumed' if r.resumed else 'started'}")
         line = status_line(sweep)
         if line != last:
