@@ -539,6 +539,12 @@ def make_config(overrides: dict[str, Any] | None = None, quiet: bool = False) ->
     return Config(**{s: cls(**per_section[s]) for s, cls in SECTIONS.items()})
 
 
+def require_resolved(agent: AgentConfig) -> None:
+    """Learners take resolved settings only: no field may still be ``auto``."""
+    if any(getattr(agent, f.name) is AUTO for f in dataclasses.fields(agent)):
+        raise ValueError("the learner needs a resolved config (herkit.config.resolve)")
+
+
 def resolve(config: Config, horizon: int) -> Config:
     """Fill every AUTO field from the env and the other settings; validate; return a concrete Config."""
     validate(config)

@@ -13,7 +13,6 @@ optimiser step, which gives the same step for any split of the workers.
 from __future__ import annotations
 
 import copy
-import dataclasses
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
@@ -23,7 +22,7 @@ import torch
 from torch import nn
 
 from herkit import losses
-from herkit.config import AUTO, AgentConfig, ConfigError, DemoConfig
+from herkit.config import AgentConfig, ConfigError, DemoConfig, require_resolved
 from herkit.networks import Actor, Critics
 from herkit.spec import EnvSpec
 
@@ -131,8 +130,7 @@ class Learner:
     ) -> None:
         """``workers``: how many of the paper's workers each batch holds the rows of (its per-worker
         sums, the BC loss, are averaged over them)."""
-        if any(getattr(config, f.name) is AUTO for f in dataclasses.fields(config)):
-            raise ValueError("the learner needs a resolved config (herkit.config.resolve)")
+        require_resolved(config)
         self.config, self.spec, self.device = config, spec, device
         self.demos = demos
         self.workers = workers

@@ -24,7 +24,6 @@ Where herkit differs from SB3's SAC and sb3-contrib's TQC, on purpose:
 from __future__ import annotations
 
 import copy
-import dataclasses
 import math
 from collections.abc import Callable
 from contextlib import nullcontext
@@ -34,7 +33,7 @@ import torch
 from torch import nn
 
 from herkit import losses
-from herkit.config import AUTO, AgentConfig, DemoConfig
+from herkit.config import AgentConfig, DemoConfig, require_resolved
 from herkit.learner import TensorBatch, behaviour_cloning, frozen, return_range
 from herkit.networks import Critics, GaussianActor
 from herkit.spec import EnvSpec
@@ -54,8 +53,7 @@ class SoftLearner:
         demos: DemoConfig | None = None,
         workers: int = 1,
     ) -> None:
-        if any(getattr(config, f.name) is AUTO for f in dataclasses.fields(config)):
-            raise ValueError("the learner needs a resolved config (herkit.config.resolve)")
+        require_resolved(config)
         self.config, self.spec, self.device = config, spec, device
         self.demos, self.workers, self.grad_hook = demos, workers, grad_hook
         self.quantile = config.algo == "tqc"
