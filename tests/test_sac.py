@@ -340,3 +340,10 @@ def test_soft_learners_do_not_clip_targets_unless_asked():
     assert cfg.agent.clip_return is False and cfg.agent.action_l2 == 0.0
     td3 = resolve(make_config({"algo": "td3"}), 50)
     assert td3.agent.clip_return is True and td3.agent.action_l2 == 1.0
+
+
+@pytest.mark.parametrize("algo", ["td3", "sac", "tqc"])
+def test_learners_refuse_a_config_with_auto_fields(algo):
+    unresolved = make_config({"algo": algo}).agent  # n_critics etc. still auto
+    with pytest.raises(ValueError, match="needs a resolved config"):
+        make_learner(SPEC, unresolved, torch.device("cpu"), seed=0)
