@@ -21,12 +21,13 @@ class PointGoalEnv(gym.Env):
         terminate_on_success: bool = False,
         speed: float = 0.3,
         terminate_at_step: int | None = None,
+        success_key: str | None = "is_success",  # "success" as gymnasium-robotics' mazes; None: not reported
     ):
         box = spaces.Box(-np.inf, np.inf, (2,), np.float64)
         self.observation_space = spaces.Dict({"observation": box, "achieved_goal": box, "desired_goal": box})
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.distance_threshold, self.terminate_on_success, self.speed = distance_threshold, terminate_on_success, speed
-        self.terminate_at_step, self.steps = terminate_at_step, 0
+        self.terminate_at_step, self.steps, self.success_key = terminate_at_step, 0, success_key
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
@@ -47,7 +48,8 @@ class PointGoalEnv(gym.Env):
         success = reward == 0.0
         self.steps += 1
         terminated = (self.terminate_on_success and success) or self.steps == self.terminate_at_step
-        return self._obs(), reward, terminated, False, {"is_success": float(success)}
+        info = {self.success_key: float(success)} if self.success_key else {"distance": -reward}
+        return self._obs(), reward, terminated, False, info
 
 
 class NotAGoalEnv(gym.Env):

@@ -30,11 +30,12 @@ def test_module_syntax_imports_the_module_and_makes_its_env_with_kwargs():
         ("tests.goal_envs:Nope-v0", None, "module 'tests.goal_envs' does not register 'Nope-v0' (it registers"),
         (POINT, {"bogus": 1}, 'cannot make tests.goal_envs:PointGoal-v0 with env kwargs {"bogus": 1}: TypeError'),
         ("tests.goal_envs:NotAGoal-v0", None, "is not a goal env"),
+        (POINT, {"success_key": None}, "does not say when its goal is reached: herkit needs info['is_success']"),
     ],
 )
 def test_bad_envs_are_env_errors(env_id, kwargs, message):
     with pytest.raises(EnvError) as info:
-        make_env(env_id, kwargs)
+        probe(env_id, kwargs)
     assert message in str(info.value) and "\n" not in str(info.value)
 
 
@@ -47,6 +48,7 @@ def test_bad_envs_are_env_errors(env_id, kwargs, message):
         (["--env", POINT, "--env-kwargs", "{nope"], "env_kwargs must be a JSON object"),
         (["--env", POINT, "--env-kwargs", "[1, 2]"], "env_kwargs must be a table of settings"),
         (["--env", "tests.goal_envs:NotAGoal-v0"], "is not a goal env"),
+        (["--env", POINT, "--env-kwargs", '{"success_key": null}'], "its info has distance"),
     ],
 )
 def test_bad_env_input_is_one_line_and_exit_2(capsys, tmp_path, argv, message):
@@ -134,6 +136,23 @@ def test_episodes_that_end_on_success_keep_their_own_length(processes):
     with EnvPool(POINT, 2, kwargs={"terminate_at_step": 20}) as pool:  # terminated exactly at the limit
         at_limit = run_episodes(pool, spec, lambda o, g: np.zeros((len(o), 2), np.float32), [1, 2])
     assert (at_limit.episodes["lengths"] == 20).all() and at_limit.episodes["terminated"].all()
+
+
+@pytest.mark.parametrize("key", ["is_success", "success"])
+def test_success_is_read_from_either_info_key(key):
+    """Fetch and the Shadow Hand say info['is_success'], gymnasium-robotics' mazes info['success']: both
+    count (reading only 'is_success' gave a PointMaze run 0.0 success at every epoch)."""
+    import numpy as np
+
+    from herkit.rollout import EnvPool, run_episodes
+    from herkit.spec import success_of
+
+    spec, _ = probe(POINT, {"success_key": key})
+    with EnvPool(POINT, 3, kwargs={"success_key": key}) as pool:
+        reached = run_episodes(pool, spec, toward_goal, [1, 2, 3])
+        stayed = run_episodes(pool, spec, lambda o, g: np.zeros((len(o), 2), np.float32), [1, 2, 3])
+    assert reached.success.tolist() == [1.0, 1.0, 1.0] and stayed.success.tolist() == [0.0, 0.0, 0.0]
+    assert (success_of({key: True}), success_of({key: 0.0}), success_of({})) == (1.0, 0.0, 0.0)
 
 
 def test_reward_range_is_read_off_the_env():

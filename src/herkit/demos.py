@@ -27,7 +27,7 @@ from herkit.errors import HerkitError
 from herkit.policy import Policy
 from herkit.replay import EPISODE_KEYS, episode_shapes
 from herkit.rollout import EpisodeBatch
-from herkit.spec import EnvSpec, RewardFn
+from herkit.spec import SUCCESS_KEYS, EnvSpec, RewardFn, success_of
 
 FORMAT = "herkit-demos/1"
 
@@ -266,6 +266,16 @@ def _minari_data_path(source: str) -> Path:
     return data
 
 
+def _minari_success(infos: Any) -> bool:
+    """A Minari episode's success: its infos' success key (see herkit.spec.SUCCESS_KEYS) at the last step."""
+    if not isinstance(infos, dict):
+        return False
+    for key in SUCCESS_KEYS:
+        if key in infos:
+            return bool(np.asarray(infos[key])[-1])
+    return False
+
+
 def load_minari(source: str) -> DemoSet:
     from minari import MinariDataset
 
@@ -305,9 +315,7 @@ def load_minari(source: str) -> DemoSet:
     action = np.stack([padded(e.actions, horizon) for e in episodes])
     rewards = np.stack([padded(e.rewards, horizon) for e in episodes])
     terminated = np.asarray([bool(np.asarray(e.terminations)[-1]) for e in episodes])
-    success = np.asarray(
-        [bool(np.asarray(e.infos.get("is_success", [0]))[-1]) if isinstance(e.infos, dict) else False for e in episodes]
-    )
+    success = np.asarray([_minari_success(e.infos) for e in episodes])
     epochs = np.asarray(meta.get("herkit_epochs") or [-1] * len(episodes), np.int64)
     if epochs.shape[0] != len(episodes):
         raise DemoError(f"{source}: metadata lists {epochs.shape[0]} epochs for {len(episodes)} episodes")
@@ -356,7 +364,7 @@ def load_baselines_npz(path: Path, env_id: str, reward_fn: RewardFn, allow_pickl
     n = action.shape[0]
     if info_eps is not None:
         try:
-            success = np.asarray([bool(ep[-1].get("is_success", 0)) for ep in info_eps])
+            success = np.asarray([bool(success_of(ep[-1])) for ep in info_eps])
         except (AttributeError, IndexError, TypeError):
             success = np.zeros(n, bool)
     else:

@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from herkit.errors import HerkitError
-from herkit.spec import EnvSpec, RewardFn
+from herkit.spec import SUCCESS_KEYS, EnvSpec, RewardFn
 
 FETCH_IDS = ("FetchReach-v4", "FetchPush-v4", "FetchSlide-v4", "FetchPickAndPlace-v4")
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
@@ -185,10 +185,27 @@ def reward_range(env: gym.Env[Any, Any], reward_fn: RewardFn, resets: int = 5) -
     return float(flat.min()) + 0.0, float(flat.max()) + 0.0  # + 0.0: no negative zero
 
 
+def check_success_info(env: gym.Env[Any, Any], env_id: str) -> None:
+    """EnvError unless a step's info reports success under one of :data:`herkit.spec.SUCCESS_KEYS`
+    (herkit's success rates, test episodes and demos read it; without it they would all be 0)."""
+    env.reset(seed=0)
+    info = env.step(np.zeros(env.action_space.shape, env.action_space.dtype))[-1]
+    if not any(key in info for key in SUCCESS_KEYS):
+        keys = ", ".join(sorted(map(str, info))) or "none"
+        raise EnvError(
+            f"{env_id} does not say when its goal is reached: herkit needs info['is_success'] (or "
+            f"info['success']) from step(), and its info has {keys}"
+        )
+
+
 def probe(env_id: str, kwargs: dict[str, Any] | None = None) -> tuple[EnvSpec, RewardFn]:
-    """Spec and reward function of an env id and its kwargs (raises EnvError on bad ids or kwargs)."""
+    """Spec and reward function of an env id and its kwargs (raises EnvError on bad ids or kwargs, or
+    an env that does not report success)."""
     env = make_env(env_id, kwargs)
-    reward_fn = reward_function(env)
-    spec = dataclasses.replace(env_spec(env, env_id, kwargs), reward_range=reward_range(env, reward_fn))
-    env.close()
+    try:
+        check_success_info(env, env_id)
+        reward_fn = reward_function(env)
+        spec = dataclasses.replace(env_spec(env, env_id, kwargs), reward_range=reward_range(env, reward_fn))
+    finally:
+        env.close()
     return spec, reward_fn

@@ -14,6 +14,7 @@ import numpy as np
 
 from herkit.errors import HerkitError
 from herkit.policy import Policy
+from herkit.spec import success_of
 
 BACKEND_PACKAGES = {
     "egl": "libegl1 and libgl1-mesa-dri (Debian: apt-get install libegl1 libgl1-mesa-dri)",
@@ -60,12 +61,14 @@ def render_episodes(policy: Policy, episodes: int, seed: int = 0) -> tuple[list[
             episode_frames, success = [], False
             horizon = env.spec.max_episode_steps if env.spec else 50
             for _ in range(horizon or 50):
-                obs, _, _, _, info = env.step(policy(obs))
+                obs, _, terminated, _, info = env.step(policy(obs))
                 frame = env.render()
                 if frame is None:
                     raise RenderError(f"{policy.env_id} returned no frame in rgb_array mode")
                 episode_frames.append(np.asarray(frame))
-                success = bool(info.get("is_success", 0.0))
+                success = bool(success_of(info))
+                if terminated:  # an env that ends its episodes on success (PointMaze)
+                    break
             text = f"{policy.env_id} episode {i + 1}/{episodes}: {'success' if success else 'failure'}"
             frames += [_caption(f, text, success) for f in episode_frames]
             outcomes.append(success)

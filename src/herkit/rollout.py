@@ -18,10 +18,11 @@ import numpy as np
 
 from herkit.envs import EnvSpec, make_env
 from herkit.errors import FaultError
+from herkit.spec import success_of
 from herkit.timing import Timers
 
 Seeds = Sequence[int] | np.ndarray
-# obs, reward, terminated, truncated, is_success: one row per env
+# obs, reward, terminated, truncated, success (spec.success_of): one row per env
 StepResult = tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 ActFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -70,7 +71,7 @@ class _Envs:
         reward = np.asarray([r[1] for r in results], np.float32)
         terminated = np.asarray([r[2] for r in results], bool)
         truncated = np.asarray([r[3] for r in results], bool)
-        success = np.asarray([float(r[4].get("is_success", 0.0)) for r in results], np.float32)
+        success = np.asarray([success_of(r[4]) for r in results], np.float32)
         return obs, reward, terminated, truncated, success
 
     def close(self) -> None:

@@ -11,6 +11,18 @@ import numpy as np
 # The goal-env API's vectorised reward: compute_reward(achieved_goal, desired_goal, info) -> rewards.
 RewardFn = Callable[[np.ndarray, np.ndarray, Any], np.ndarray]
 
+# Where a step's info says whether the goal is reached: gymnasium-robotics' Fetch and Shadow Hand envs
+# (and Baselines, SB3) use "is_success"; its maze envs (PointMaze, AntMaze) use "success".
+SUCCESS_KEYS = ("is_success", "success")
+
+
+def success_of(info: Any) -> float:
+    """Whether a step's ``info`` reports the goal reached (1.0) or not (0.0), from :data:`SUCCESS_KEYS`."""
+    for key in SUCCESS_KEYS:
+        if key in info:
+            return float(info[key])
+    return 0.0
+
 
 @dataclass(frozen=True)
 class EnvSpec:
