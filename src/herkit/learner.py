@@ -80,6 +80,45 @@ def behaviour_cloning(
     return total, {"demo/bc_loss": bc.detach(), "demo/q_filter_pass": passed}
 
 
+GradHook = Callable[[list[nn.Parameter]], None]
+
+
+def optimizer_step(optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[nn.Parameter],
+                   grad_hook: GradHook | None) -> None:  # fmt: skip
+    """One optimiser step on ``loss``; ``grad_hook`` (the ranks' gradient all-reduce) sees ``params`` first."""
+    optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if grad_hook is not None:
+        grad_hook(params)
+    optimizer.step()
+
+
+@torch.no_grad()
+def soft_update(pairs: tuple[tuple[nn.Module, nn.Module], ...], polyak: float) -> None:
+    """target <- polyak * target + (1 - polyak) * online, for each (online, target) pair."""
+    for online, target in pairs:
+        t_params: list[torch.Tensor] = list(target.parameters())
+        o_params: list[torch.Tensor] = list(online.parameters())
+        torch._foreach_lerp_(t_params, o_params, 1.0 - polyak)
+
+
+def component_states(learner: Any, names: tuple[str, ...]) -> dict[str, Any]:
+    """A learner's state: the state_dict of each named network and optimiser, its generator, its updates."""
+    return {
+        **{name: getattr(learner, name).state_dict() for name in names},
+        "generator": learner.generator.get_state(),
+        "updates": learner.updates,
+    }
+
+
+def load_component_states(learner: Any, names: tuple[str, ...], state: dict[str, Any]) -> None:
+    """The inverse of :func:`component_states`."""
+    for name in names:
+        getattr(learner, name).load_state_dict(state[name])
+    learner.generator.set_state(state["generator"])
+    learner.updates = int(state["updates"])
+
+
 class Learns(Protocol):
     """What the trainer needs of a learner (DDPG / TD3 here, SAC / TQC in :mod:`herkit.sac`)."""
 
@@ -105,7 +144,7 @@ def make_learner(
     config: AgentConfig,
     device: torch.device,
     seed: int,
-    grad_hook: Callable[[list[nn.Parameter]], None] | None = None,
+    grad_hook: GradHook | None = None,
     demos: DemoConfig | None = None,
     workers: int = 1,
 ) -> Learns:
@@ -124,7 +163,7 @@ class Learner:
         config: AgentConfig,
         device: torch.device,
         seed: int,
-        grad_hook: Callable[[list[nn.Parameter]], None] | None = None,
+        grad_hook: GradHook | None = None,
         demos: DemoConfig | None = None,
         workers: int = 1,
     ) -> None:
@@ -224,38 +263,16 @@ class Learner:
         return behaviour_cloning(self.demos, self.workers, rl_loss, action[demo], batch.action[demo], mask)
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, module: nn.Module) -> None:
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if self.grad_hook is not None:
-            self.grad_hook(list(module.parameters()))
-        optimizer.step()
+        optimizer_step(optimizer, loss, list(module.parameters()), self.grad_hook)
 
-    @torch.no_grad()
     def update_targets(self) -> None:
         """target <- polyak * target + (1 - polyak) * online, for actor and critics."""
-        for online, target in ((self.actor, self.actor_target), (self.critic, self.critic_target)):
-            t_params: list[torch.Tensor] = list(target.parameters())
-            o_params: list[torch.Tensor] = list(online.parameters())
-            torch._foreach_lerp_(t_params, o_params, 1.0 - self.config.polyak)
+        soft_update(((self.actor, self.actor_target), (self.critic, self.critic_target)), self.config.polyak)
+
+    _STATE = ("actor", "critic", "actor_target", "critic_target", "actor_opt", "critic_opt")
 
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "actor_target": self.actor_target.state_dict(),
-            "critic_target": self.critic_target.state_dict(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "generator": self.generator.get_state(),
-            "updates": self.updates,
-        }
+        return component_states(self, self._STATE)
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.actor_target.load_state_dict(state["actor_target"])
-        self.critic_target.load_state_dict(state["critic_target"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
-        self.generator.set_state(state["generator"])
-        self.updates = int(state["updates"])
+        load_component_states(self, self._STATE, state)

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import copy
 import math
-from collections.abc import Callable
 from contextlib import nullcontext
 from typing import Any
 
@@ -34,7 +33,17 @@ from torch import nn
 
 from herkit import losses
 from herkit.config import AgentConfig, DemoConfig, require_resolved
-from herkit.learner import TensorBatch, behaviour_cloning, frozen, return_range
+from herkit.learner import (
+    GradHook,
+    TensorBatch,
+    behaviour_cloning,
+    component_states,
+    frozen,
+    load_component_states,
+    optimizer_step,
+    return_range,
+    soft_update,
+)
 from herkit.networks import Critics, GaussianActor
 from herkit.spec import EnvSpec
 
@@ -49,7 +58,7 @@ class SoftLearner:
         config: AgentConfig,
         device: torch.device,
         seed: int,
-        grad_hook: Callable[[list[nn.Parameter]], None] | None = None,
+        grad_hook: GradHook | None = None,
         demos: DemoConfig | None = None,
         workers: int = 1,
     ) -> None:
@@ -170,40 +179,18 @@ class SoftLearner:
         return behaviour_cloning(self.demos, self.workers, rl_loss, policy_action, batch.action[demo], mask)
 
     def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[nn.Parameter]) -> None:
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        if self.grad_hook is not None:
-            self.grad_hook(params)
-        optimizer.step()
+        optimizer_step(optimizer, loss, params, self.grad_hook)
 
-    @torch.no_grad()
     def update_targets(self) -> None:
         """target <- polyak * target + (1 - polyak) * online, for the critics (SAC has no target actor)."""
-        t_params: list[torch.Tensor] = list(self.critic_target.parameters())
-        o_params: list[torch.Tensor] = list(self.critic.parameters())
-        torch._foreach_lerp_(t_params, o_params, 1.0 - self.config.polyak)
+        soft_update(((self.critic, self.critic_target),), self.config.polyak)
+
+    _STATE = ("actor", "critic", "critic_target", "actor_opt", "critic_opt", "alpha_opt")
 
     def state_dict(self) -> dict[str, Any]:
-        return {
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "critic_target": self.critic_target.state_dict(),
-            "actor_opt": self.actor_opt.state_dict(),
-            "critic_opt": self.critic_opt.state_dict(),
-            "log_alpha": self.log_alpha.detach().clone(),
-            "alpha_opt": self.alpha_opt.state_dict(),
-            "generator": self.generator.get_state(),
-            "updates": self.updates,
-        }
+        return {**component_states(self, self._STATE), "log_alpha": self.log_alpha.detach().clone()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.critic_target.load_state_dict(state["critic_target"])
-        self.actor_opt.load_state_dict(state["actor_opt"])
-        self.critic_opt.load_state_dict(state["critic_opt"])
+        load_component_states(self, self._STATE, state)
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
-        self.alpha_opt.load_state_dict(state["alpha_opt"])
-        self.generator.set_state(state["generator"])
-        self.updates = int(state["updates"])
