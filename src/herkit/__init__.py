@@ -1,4 +1,4 @@
-"""herkit: goal-conditioned RL with Hindsight Experience Replay (DDPG+HER, TD3+HER).
+"""herkit: goal-conditioned RL with Hindsight Experience Replay (TD3, DDPG, SAC, TQC + HER).
 
 ``herkit.Policy`` and ``herkit.load_policy`` are imported on first use, so that
 ``import herkit.config`` (or any light module) does not pull in torch and gymnasium.

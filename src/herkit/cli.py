@@ -79,7 +79,8 @@ def _policy_args(parser: argparse.ArgumentParser, episodes: int, episodes_help: 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="herkit",
-        description="Goal-conditioned RL with Hindsight Experience Replay (DDPG+HER, TD3+HER) on the Fetch tasks.",
+        description="Goal-conditioned RL with Hindsight Experience Replay (TD3, DDPG, SAC, TQC + HER) on the Fetch "
+        "tasks, the Shadow Hand, PointMaze, or any Gymnasium goal env (--env MODULE:ID).",
     )
     parser.add_argument("--version", action="version", version=f"herkit {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -88,7 +89,8 @@ def build_parser() -> argparse.ArgumentParser:
         "train",
         help="train an agent",
         description=(
-            "Train DDPG+HER or TD3+HER. Defaults are the paper's recipe with OpenAI Baselines' HER semantics. "
+            "Train TD3+HER (the default), DDPG+HER, SAC+HER or TQC+HER (--algo). Defaults are the paper's recipe "
+            "with OpenAI Baselines' HER semantics. "
             "Every setting below can also come from --config FILE (TOML or YAML); the command line wins."
         ),
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
@@ -108,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
         "eval",
         help="evaluate a trained policy on fresh seeds",
         description="Run deterministic episodes of a run's policy and print the success rate "
-        "with a 95%% (Wilson) confidence interval.",
+        "with a 95% (Wilson) confidence interval.",
     )
     _policy_args(ev, episodes=50, episodes_help="episodes to run")
     ev.add_argument("--json", action="store_true", help="print one JSON object instead of text")
@@ -128,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     pl = sub.add_parser(
         "plot",
         help="learning curves of runs or a sweep",
-        description="Test success (or any progress.csv column) per variant: mean with a 95%% "
+        description="Test success (or any progress.csv column) per variant: mean with a 95% "
         "confidence band across seeds (or median and IQR), one panel per env.",
     )
     pl.add_argument("paths", nargs="+", metavar="RUNS_OR_SWEEP", help="run directories, sweep directories or trees")
