@@ -1,0 +1,111 @@
+"""Keep a sweep's finished runs in git, and bring them back on a fresh machine.
+
+    python scripts/results_store.py collect runs/sweeps/paper docs/results/paper [--demos]
+    python scripts/results_store.py restore docs/results/paper runs/sweeps/paper
+
+``collect`` copies each run's small files (progress.csv, config.json, sweep_run.json, the summary of
+its demo sets) into the results tree and exports its latest policy as policy.pt (``herkit export``:
+actor, normaliser and env spec, a few hundred KB); with ``--demos`` a teacher's recorded demo set
+goes too, as demos.tar.xz (a PickAndPlace teacher's 709 episodes: 22 MB of HDF5, 3.4 MB packed).
+
+``restore`` recreates the finished runs of a results tree as run directories (progress.csv,
+config.json, sweep_run.json, the unpacked demos), so that ``herkit sweep`` on a new machine counts
+them as done and their students find their teachers' demos. Runs that did not reach their target
+epochs are left out: their checkpoints (with the replay buffer) are not in git, and the sweep
+starts them again. A run directory that exists already is never touched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import subprocess
+import sys
+import tarfile
+from pathlib import Path
+
+SMALL_FILES = ("progress.csv", "config.json", "sweep_run.json")
+DEMOS_ARCHIVE = "demos.tar.xz"
+
+
+def run_dirs(root: Path) -> list[Path]:
+    """Every directory under ``root`` that holds a progress.csv, sorted."""
+    return sorted(p.parent for p in root.rglob("progress.csv"))
+
+
+def epochs(run: Path) -> int:
+    lines = (run / "progress.csv").read_text().strip().splitlines()
+    return max(0, len(lines) - 1)
+
+
+def target_epochs(run: Path) -> int | None:
+    """The epochs the run was asked for (config.json's train.epochs), or None if unknown."""
+    try:
+        config = json.loads((run / "config.json").read_text())
+        return int(config["config"]["train"]["epochs"])
+    except (OSError, KeyError, TypeError, ValueError):
+        return None
+
+
+def collect(sweep: Path, results: Path, demos: bool) -> None:
+    herkit = [sys.executable, "-m", "herkit"]
+    for run in run_dirs(sweep):
+        dest = results / run.relative_to(sweep)
+        dest.mkdir(parents=True, exist_ok=True)
+        for name in SMALL_FILES:
+            if (run / name).is_file():
+                shutil.copy2(run / name, dest / name)
+        for meta in run.glob("demos*/metadata.json"):
+            shutil.copy2(meta, dest / f"{meta.parent.name}-metadata.json")
+        if demos and (run / "demos").is_dir():
+            with tarfile.open(dest / DEMOS_ARCHIVE, "w:xz") as tar:
+                tar.add(run / "demos", arcname="demos")
+        if (run / "checkpoints" / "latest.pt").is_file():
+            cmd = [*herkit, "export", str(run), "--checkpoint", "latest", "-o", str(dest / "policy.pt")]
+            subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+        print(f"{run} -> {dest} ({epochs(run)} epochs)")
+    if (sweep / "sweep.json").is_file():
+        shutil.copy2(sweep / "sweep.json", results / "sweep.json")
+
+
+def restore(results: Path, sweep: Path) -> None:
+    for kept in run_dirs(results):
+        run = sweep / kept.relative_to(results)
+        done, target = epochs(kept), target_epochs(kept)
+        if target is None or done < target:
+            print(f"skip {run}: {done} of {target or '?'} epochs (the sweep runs it again)")
+            continue
+        if run.exists():
+            print(f"skip {run}: exists")
+            continue
+        run.mkdir(parents=True)
+        for name in SMALL_FILES:
+            if (kept / name).is_file():
+                shutil.copy2(kept / name, run / name)
+        if (kept / DEMOS_ARCHIVE).is_file():
+            with tarfile.open(kept / DEMOS_ARCHIVE) as tar:
+                tar.extractall(run, filter="data")
+        print(f"restored {run} ({done} epochs{', demos' if (run / 'demos').is_dir() else ''})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    c = sub.add_parser("collect", help="copy a sweep's small files and policies into a results tree")
+    c.add_argument("sweep", type=Path)
+    c.add_argument("results", type=Path)
+    c.add_argument("--demos", action="store_true", help="also pack each teacher's demo set (demos.tar.xz)")
+    r = sub.add_parser("restore", help="recreate a results tree's finished runs as run directories")
+    r.add_argument("results", type=Path)
+    r.add_argument("sweep", type=Path)
+    args = parser.parse_args(argv)
+    if args.command == "collect":
+        collect(args.sweep, args.results, args.demos)
+    else:
+        restore(args.results, args.sweep)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,56 @@
+"""scripts/results_store.py restore: a fresh machine gets back the finished runs that git keeps."""
+
+import importlib.util
+import json
+import tarfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("results_store", ROOT / "scripts" / "results_store.py")
+assert spec and spec.loader
+store = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(store)
+
+
+def kept_run(root: Path, rel: str, epochs: int, target: int, demos: bytes | None = None) -> Path:
+    run = root / rel
+    run.mkdir(parents=True)
+    rows = "".join(f"{e},{0.1 * e}\n" for e in range(1, epochs + 1))
+    (run / "progress.csv").write_text("epoch,test/success_rate\n" + rows)
+    (run / "config.json").write_text(json.dumps({"config": {"train": {"epochs": target}}}))
+    (run / "sweep_run.json").write_text('{"variant": "v", "env_id": "E", "seed": 1}')
+    if demos is not None:
+        (run / "demos").mkdir()
+        (run / "demos" / "main_data.hdf5").write_bytes(demos)
+        with tarfile.open(run / "demos.tar.xz", "w:xz") as tar:
+            tar.add(run / "demos", arcname="demos")
+        (run / "demos" / "main_data.hdf5").unlink()
+        (run / "demos").rmdir()
+    return run
+
+
+def test_restore_brings_back_finished_runs_with_their_demos_and_skips_the_rest(tmp_path):
+    results, sweep = tmp_path / "results", tmp_path / "sweep"
+    kept_run(results, "E/teacher/s1", epochs=50, target=50, demos=b"demo bytes")
+    kept_run(results, "E/student/s1", epochs=10, target=20)  # interrupted: its checkpoint is not in git
+    kept_run(results, "E/other/s1", epochs=5, target=5)
+    (sweep / "E/other/s1").mkdir(parents=True)
+    (sweep / "E/other/s1/progress.csv").write_text("mine\n")  # a run directory already here
+
+    store.restore(results, sweep)
+
+    teacher = sweep / "E/teacher/s1"
+    assert (teacher / "progress.csv").read_text() == (results / "E/teacher/s1/progress.csv").read_text()
+    assert (teacher / "demos" / "main_data.hdf5").read_bytes() == b"demo bytes"
+    assert json.loads((teacher / "sweep_run.json").read_text())["variant"] == "v"
+    assert not (sweep / "E/student/s1").exists()
+    assert (sweep / "E/other/s1/progress.csv").read_text() == "mine\n"
+
+
+def test_a_restored_teacher_counts_as_done_for_the_sweep(tmp_path):
+    from herkit.sweep import SweepRun
+
+    kept_run(tmp_path / "results", "E/teacher/s1", epochs=50, target=50)
+    store.restore(tmp_path / "results", tmp_path / "sweep")
+    run = SweepRun(env_id="E", variant="teacher", seed=1, out=tmp_path / "sweep/E/teacher/s1", settings={}, target=50)
+    assert run.finished() and run.epochs_done() == 50
