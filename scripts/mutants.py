@@ -62,6 +62,8 @@ MUTANTS: list[tuple[str, str, str, str]] = [
     ("normaliser statistics from the original goals, not the HER-relabelled ones", "batches.py",
      "tr = sample_transitions(rows, n_steps, h.replay_strategy, h.replay_prob, self.reward_fn, self.rng)",
      "tr = sample_transitions(rows, n_steps, h.replay_strategy, 0.0, self.reward_fn, self.rng)"),
+    ("relabelled goals terminal in an env that does not end episodes on success", "replay.py",
+     "if self.spec.ends_on_success else None", "if True else None"),
     ("Polyak averaging the wrong way round", "learner.py",
      "torch._foreach_lerp_(t_params, o_params, 1.0 - polyak)",
      "torch._foreach_lerp_(t_params, o_params, polyak)"),

@@ -33,6 +33,10 @@ class PointGoalEnv(gym.Env):
         distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
         return -(distance > self.distance_threshold).astype(np.float32)
 
+    def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
+        """gymnasium-robotics' GoalEnv API: herkit reads from it whether the env ends episodes on success."""
+        return self.terminate_on_success and bool(self.compute_reward(achieved_goal, desired_goal, info) == 0.0)
+
     def _obs(self) -> dict[str, np.ndarray]:
         return {"observation": self.pos.copy(), "achieved_goal": self.pos.copy(), "desired_goal": self.goal.copy()}
 

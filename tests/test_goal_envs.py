@@ -159,3 +159,11 @@ def test_reward_range_is_read_off_the_env():
     assert probe("FetchReach-v4")[0].reward_range == (-1.0, 0.0)
     assert probe(POINT)[0].reward_range == (-1.0, 0.0)
     assert probe("PointMaze_UMaze-v3", {"continuing_task": False})[0].reward_range == (0.0, 1.0)
+
+
+def test_an_env_ends_on_success_when_its_compute_terminated_says_so():
+    assert probe("PointMaze_UMaze-v3", {"continuing_task": False})[0].ends_on_success
+    assert not probe("PointMaze_UMaze-v3", {"continuing_task": True})[0].ends_on_success
+    assert not probe("FetchReach-v4")[0].ends_on_success  # Fetch: never terminates, Baselines' targets
+    assert probe("tests.goal_envs:PointGoalEndsOnSuccess-v0")[0].ends_on_success
+    assert not probe(POINT, {"terminate_at_step": 7})[0].ends_on_success  # ends, but not on success

@@ -1,3 +1,5 @@
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -79,6 +81,7 @@ def short(eps, lengths):
 
 
 def test_variable_length_episodes_take_their_own_rows_and_sample_within_themselves(spec):
+    spec = dataclasses.replace(spec, ends_on_success=True)
     buf = ReplayBuffer(spec, size_transitions=10 * spec.horizon)
     buf.store(short(tagged_episodes(3, 5), [3, 5, 1]), np.random.default_rng(0))
     view = buf.episodes()
@@ -100,6 +103,18 @@ def test_variable_length_episodes_take_their_own_rows_and_sample_within_themselv
     assert np.array_equal(tr.obs[:, 1], tr.t) and np.array_equal(tr.next_obs[:, 1], tr.t + 1)
     real = buf.sample(3000, "future", 0.0, toy_reward, np.random.default_rng(2))  # the episodes' own goals
     assert np.array_equal(real.terminal, real.t + 1 == view.lengths[real.episode])
+
+
+def test_relabelled_goals_are_terminal_only_in_an_env_that_ends_on_success(spec):
+    """An env that ends episodes otherwise (at a fixed step, on failure) keeps bootstrapping through a
+    relabelled goal; only the episode's own termination, with its own goal, is terminal."""
+    buf = ReplayBuffer(spec, size_transitions=10 * spec.horizon)  # ends_on_success False
+    buf.store(short(tagged_episodes(3, 5), [3, 5, 1]), np.random.default_rng(0))
+    view = buf.episodes()
+    tr = buf.sample(5000, "future", 0.5, toy_reward, np.random.default_rng(1))
+    own = ~tr.is_relabelled
+    assert not tr.terminal[tr.is_relabelled].any() and tr.is_relabelled.any()
+    assert np.array_equal(tr.terminal[own], (tr.t + 1 == view.lengths[tr.episode])[own])
 
 
 def test_variable_length_fifo_evicts_the_oldest_and_keeps_memory_near_the_steps(spec):

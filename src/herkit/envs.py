@@ -198,6 +198,20 @@ def check_success_info(env: gym.Env[Any, Any], env_id: str) -> None:
         )
 
 
+def ends_on_success(env: gym.Env[Any, Any]) -> bool:
+    """Whether the env ends an episode when its goal is reached: gymnasium-robotics' GoalEnv API has
+    ``compute_terminated(achieved_goal, desired_goal, info)`` (False for Fetch and the Shadow Hand,
+    true at the goal for PointMaze with continuing_task=False); an env without it is taken not to."""
+    compute_terminated = getattr(env.unwrapped, "compute_terminated", None)
+    if not callable(compute_terminated):
+        return False
+    goal = np.asarray(env.reset(seed=0)[0]["desired_goal"])
+    try:
+        return bool(compute_terminated(goal, goal.copy(), {}))
+    except Exception:  # a compute_terminated that needs more of info than it gets here
+        return False
+
+
 def probe(env_id: str, kwargs: dict[str, Any] | None = None) -> tuple[EnvSpec, RewardFn]:
     """Spec and reward function of an env id and its kwargs (raises EnvError on bad ids or kwargs, or
     an env that does not report success)."""
@@ -205,7 +219,9 @@ def probe(env_id: str, kwargs: dict[str, Any] | None = None) -> tuple[EnvSpec, R
     try:
         check_success_info(env, env_id)
         reward_fn = reward_function(env)
-        spec = dataclasses.replace(env_spec(env, env_id, kwargs), reward_range=reward_range(env, reward_fn))
+        spec = env_spec(env, env_id, kwargs)
+        ends = ends_on_success(env)
+        spec = dataclasses.replace(spec, reward_range=reward_range(env, reward_fn), ends_on_success=ends)
     finally:
         env.close()
     return spec, reward_fn

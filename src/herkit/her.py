@@ -73,11 +73,6 @@ class EpisodeRows:
         """Cumulative lengths: transition k of all is in the first episode whose end exceeds k."""
         return np.cumsum(self.lengths)
 
-    @cached_property
-    def env_terminates(self) -> bool:
-        """The env ended at least one of these episodes itself (on success, for a goal env)."""
-        return bool(self.terminated.any())
-
 
 def as_rows(episodes: Mapping[str, Any]) -> EpisodeRows:
     """A batch of episodes in episode-major arrays ``(n, T + 1, dim)`` / ``(n, T, dim)``, with optional
@@ -136,9 +131,10 @@ def sample_transitions(
     with the env's vectorised reward from the *next* achieved goal.
 
     Terminal transitions: the last of an episode the env terminated, with its own goal. The env's
-    termination belongs to that goal, so a relabelled transition is terminal instead when it
-    reaches its new goal (``reward == success_reward``), in envs that end episodes (first-visit
-    success, as spitis/mrl): every reached goal then ends the episode alike, whatever its goal.
+    termination belongs to that goal, so with ``success_reward`` (given for an env that ends its
+    episodes on success, :attr:`herkit.spec.EnvSpec.ends_on_success`) a relabelled transition is
+    terminal instead when it reaches its new goal (``reward == success_reward``; first-visit success,
+    as spitis/mrl): every reached goal then ends the episode alike, whatever its goal.
     """
     n = episodes.n_episodes
     if n <= 0:
@@ -185,7 +181,7 @@ def _terminal(
     success_reward: float | None,
 ) -> np.ndarray:
     terminal = episodes.terminated[ep] & (t + 1 == episodes.lengths[ep]) & ~relabel
-    if success_reward is not None and episodes.env_terminates:
+    if success_reward is not None:
         terminal |= relabel & (reward == success_reward)
     return terminal
 

@@ -172,7 +172,8 @@ class ReplayBuffer:
         reward_fn: RewardFn,
         rng: np.random.Generator,
     ) -> Transitions:
-        success = self.spec.reward_range[1]  # the reward of a reached goal: relabelled terminals
+        # the reward of a reached goal marks relabelled terminals, in an env that ends episodes on success
+        success = self.spec.reward_range[1] if self.spec.ends_on_success else None
         return sample_transitions(self.episodes(), batch_size, strategy, replay_prob, reward_fn, rng, success)
 
     def state_arrays(self) -> dict[str, np.ndarray]:

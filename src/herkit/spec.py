@@ -36,3 +36,6 @@ class EnvSpec:
     horizon: int  # the time limit: the longest an episode may be
     env_kwargs: dict[str, Any] = field(default_factory=dict)  # gym.make keyword arguments
     reward_range: tuple[float, float] = (-1.0, 0.0)  # per-step reward bounds: Fetch's failure and success
+    # the env ends an episode when its goal is reached (its compute_terminated(g, g) is true: PointMaze
+    # with continuing_task=False); relabelled transitions that reach their new goal are then terminal
+    ends_on_success: bool = False
