@@ -22,15 +22,19 @@ class PointGoalEnv(gym.Env):
         speed: float = 0.3,
         terminate_at_step: int | None = None,
         success_key: str | None = "is_success",  # "success" as gymnasium-robotics' mazes; None: not reported
+        vectorised: bool = True,
     ):
         box = spaces.Box(-np.inf, np.inf, (2,), np.float64)
         self.observation_space = spaces.Dict({"observation": box, "achieved_goal": box, "desired_goal": box})
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self.distance_threshold, self.terminate_on_success, self.speed = distance_threshold, terminate_on_success, speed
         self.terminate_at_step, self.steps, self.success_key = terminate_at_step, 0, success_key
+        self.vectorised = vectorised
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
+        if not self.vectorised:  # a mistake users make: one reward for the whole batch
+            return -(distance.max() > self.distance_threshold).astype(np.float32)
         return -(distance > self.distance_threshold).astype(np.float32)
 
     def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:

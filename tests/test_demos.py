@@ -152,6 +152,26 @@ def test_minari_round_trip_is_identical(tmp_path):
     assert ds.total_episodes == 4 and ds.total_steps == 200
 
 
+def test_demos_remember_their_env_kwargs_and_minari_can_read_a_module_env_id(tmp_path):
+    import dataclasses
+
+    import minari
+
+    spec, reward_fn = probe("FetchReach-v4")
+    _, batch = reach_batch(2)
+    d = demos.successful(EpisodeBatch(batch.episodes, np.ones(2, np.float32), batch.returns), spec.env_id, reward_fn)
+    dense = dataclasses.replace(spec, env_kwargs={"reward_type": "dense"})
+    demos.save(d, tmp_path / "dense", dense)
+    back = demos.load(str(tmp_path / "dense"))
+    assert back.env_kwargs == {"reward_type": "dense"}
+    demos.check(back, dense)  # the same kwargs: fine
+    with pytest.raises(DemoError, match=r'with env kwargs \{"reward_type": "dense"\}, but this run makes it with \{\}'):
+        demos.check(back, spec)
+    own = dataclasses.replace(d, env_id="tests.goal_envs:PointGoal-v0")
+    demos.save(own, tmp_path / "my.set", spec)
+    assert minari.MinariDataset(tmp_path / "my.set").spec.dataset_id == "herkit/PointGoal/my-set-v0"
+
+
 def test_batch_has_exactly_demo_batch_demo_rows_tagged_by_origin(tmp_path):
     """Tag demo data (obs[:, 0] = 777) and replay data differently; count rows by origin."""
     from herkit.train import Trainer

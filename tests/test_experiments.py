@@ -141,6 +141,11 @@ def test_sweep_spec_errors(tmp_path):
     bad_env = spec_file(tmp_path, '[sweep]\nenvs = ["FetchNope-v4"]\n[variants.a]\nalgo = "td3"\n')
     with pytest.raises(sweep.SweepError, match="unknown env id 'FetchNope-v4'"):
         sweep.load(bad_env)
+    bad_kwargs = spec_file(  # found when the spec is read, before any run starts
+        tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\n[variants.b.env.kwargs]\nbogus = 1\n'
+    )
+    with pytest.raises(sweep.SweepError, match='cannot make FetchReach-v4 with env kwargs {"bogus": 1}'):
+        sweep.load(bad_kwargs)
     bad_key = spec_file(tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\nalgoo = "td3"\n')
     with pytest.raises(sweep.SweepError, match="variant 'a': unknown config key 'algoo'"):
         sweep.load(bad_key)

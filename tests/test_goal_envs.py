@@ -31,6 +31,7 @@ def test_module_syntax_imports_the_module_and_makes_its_env_with_kwargs():
         (POINT, {"bogus": 1}, 'cannot make tests.goal_envs:PointGoal-v0 with env kwargs {"bogus": 1}: TypeError'),
         ("tests.goal_envs:NotAGoal-v0", None, "is not a goal env"),
         (POINT, {"success_key": None}, "does not say when its goal is reached: herkit needs info['is_success']"),
+        (POINT, {"vectorised": False}, "compute_reward must be vectorised: for goals of shape (2, 2) it returned"),
     ],
 )
 def test_bad_envs_are_env_errors(env_id, kwargs, message):
@@ -60,9 +61,11 @@ def test_bad_env_input_is_one_line_and_exit_2(capsys, tmp_path, argv, message):
 
 def test_env_kwargs_in_toml_tables_and_describe_round_trip(tmp_path):
     path = tmp_path / "c.toml"
-    path.write_text(f'[env]\nenv_id = "{POINT}"\n[env.kwargs]\ndistance_threshold = 0.3\nname = "x"\n')
+    path.write_text(
+        f'[env]\nenv_id = "{POINT}"\n[env.kwargs]\ndistance_threshold = 0.3\nname = "x"\npath = \'C:\\a "b"\'\n'
+    )
     config = make_config(load_file(path))
-    assert config.env.env_kwargs == {"distance_threshold": 0.3, "name": "x"}
+    assert config.env.env_kwargs == {"distance_threshold": 0.3, "name": "x", "path": 'C:\\a "b"'}
     resolved = resolve(config, 20)
     again = tmp_path / "again.toml"
     again.write_text(describe(resolved))

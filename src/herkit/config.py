@@ -551,7 +551,7 @@ def resolve(config: Config, horizon: int) -> Config:
     a, t = config.agent, config.train
     td3 = a.algo == "td3"
     deterministic = a.algo in ("ddpg", "td3")
-    reach = config.env.env_id.startswith("FetchReach")
+    reach = config.env.env_id.split(":")[-1].startswith("FetchReach")  # also gymnasium_robotics:FetchReach-v4
 
     def pick(value: Any, default: Any) -> Any:
         return default if value is AUTO else value
@@ -647,7 +647,7 @@ def toml_value(value: Any) -> str:
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, str):
-        return f'"{value}"'
+        return json.dumps(value)  # a TOML basic string: quotes and backslashes escaped
     if isinstance(value, float) and math.isinf(value):
         return "inf"
     return repr(value)

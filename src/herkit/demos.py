@@ -16,6 +16,7 @@ the file, so it is refused unless the user passes ``allow_pickle=True``.
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -46,6 +47,7 @@ class DemoSet:
     success: np.ndarray  # (n,) is_success at the last step
     epochs: np.ndarray  # (n,) epoch of the run each episode came from; -1 if not from a training run
     metadata: dict[str, Any] = field(default_factory=dict)
+    env_kwargs: dict[str, Any] | None = None  # the gym.make kwargs it was recorded with; None: not known
 
     @property
     def n_episodes(self) -> int:
@@ -160,6 +162,11 @@ def check(demos: DemoSet, spec: EnvSpec | None = None, source: str = "demos") ->
         return
     if demos.env_id != spec.env_id:
         raise DemoError(f"{source} were recorded on {demos.env_id}, but this run trains on {spec.env_id}")
+    if demos.env_kwargs is not None and demos.env_kwargs != spec.env_kwargs:
+        raise DemoError(
+            f"{source} were recorded on {demos.env_id} with env kwargs {json.dumps(demos.env_kwargs)}, but this "
+            f"run makes it with {json.dumps(spec.env_kwargs)}"
+        )
     expected = episode_shapes(spec)
     for key in EPISODE_KEYS:
         got = demos.episodes[key].shape[1:]
@@ -216,10 +223,12 @@ def save(demos: DemoSet, path: Path, spec: EnvSpec) -> Path:
             )
         )
     storage.update_episodes(buffers)
-    env_name = demos.env_id.split("-v")[0]
+    # Minari's dataset ids allow letters, digits, - and _ (a MODULE:ID env id has : and .)
+    env_name = re.sub(r"[^-\w]", "-", demos.env_id.split(":")[-1].split("-v")[0])
+    set_name = re.sub(r"[^-\w]", "-", path.name.replace("_", "-"))
     storage.update_metadata(
         {
-            "dataset_id": f"herkit/{env_name}/{path.name.replace('_', '-')}-v0",
+            "dataset_id": f"herkit/{env_name}/{set_name}-v0",
             "minari_version": minari.__version__,
             "algorithm_name": f"herkit {demos.metadata.get('algo', '?')}+HER",
             "description": "Successful deterministic episodes recorded by herkit",
@@ -335,6 +344,7 @@ def load_minari(source: str) -> DemoSet:
         success=success,
         epochs=epochs,
         metadata=metadata,
+        env_kwargs=meta["herkit_spec"].get("env_kwargs") if isinstance(meta.get("herkit_spec"), dict) else None,
     )
 
 

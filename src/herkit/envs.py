@@ -198,6 +198,25 @@ def check_success_info(env: gym.Env[Any, Any], env_id: str) -> None:
         )
 
 
+def check_vectorised_reward(env: gym.Env[Any, Any], reward_fn: RewardFn, env_id: str) -> None:
+    """EnvError unless ``compute_reward`` takes batches of goals (HER relabels whole batches at once)."""
+    obs, _ = env.reset(seed=0)
+    achieved = np.stack([np.asarray(obs["achieved_goal"])] * 2)
+    desired = np.stack([np.asarray(obs["desired_goal"])] * 2)
+    try:
+        rewards = np.asarray(reward_fn(achieved, desired, None), np.float64)
+    except Exception as exc:
+        raise EnvError(
+            f"{env_id}: compute_reward(achieved_goal, desired_goal, None) failed on a batch of 2 goals of shape "
+            f"{achieved.shape}: {type(exc).__name__}: {exc}".splitlines()[0]
+        ) from None
+    if rewards.size != 2:
+        raise EnvError(
+            f"{env_id}: compute_reward must be vectorised: for goals of shape {achieved.shape} it returned "
+            f"shape {rewards.shape}, not (2,)"
+        )
+
+
 def ends_on_success(env: gym.Env[Any, Any]) -> bool:
     """Whether the env ends an episode when its goal is reached: gymnasium-robotics' GoalEnv API has
     ``compute_terminated(achieved_goal, desired_goal, info)`` (False for Fetch and the Shadow Hand,
@@ -219,6 +238,7 @@ def probe(env_id: str, kwargs: dict[str, Any] | None = None) -> tuple[EnvSpec, R
     try:
         check_success_info(env, env_id)
         reward_fn = reward_function(env)
+        check_vectorised_reward(env, reward_fn, env_id)
         spec = env_spec(env, env_id, kwargs)
         ends = ends_on_success(env)
         spec = dataclasses.replace(spec, reward_range=reward_range(env, reward_fn), ends_on_success=ends)

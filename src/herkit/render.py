@@ -50,7 +50,7 @@ def render_episodes(policy: Policy, episodes: int, seed: int = 0) -> tuple[list[
     from herkit.envs import make_env
 
     backend = os.environ.setdefault("MUJOCO_GL", "egl")
-    camera = {"default_camera_config": FETCH_CAMERA} if policy.env_id.startswith("Fetch") else {}
+    camera = {"default_camera_config": FETCH_CAMERA} if policy.env_id.split(":")[-1].startswith("Fetch") else {}
     env = make_env(policy.env_id, {**policy.spec.env_kwargs, **camera}, render_mode="rgb_array", fast_obs=True)
     rng = np.random.default_rng([seed, 0xF11A])
     frames: list[np.ndarray] = []
@@ -61,13 +61,13 @@ def render_episodes(policy: Policy, episodes: int, seed: int = 0) -> tuple[list[
             episode_frames, success = [], False
             horizon = env.spec.max_episode_steps if env.spec else 50
             for _ in range(horizon or 50):
-                obs, _, terminated, _, info = env.step(policy(obs))
+                obs, _, terminated, truncated, info = env.step(policy(obs))
                 frame = env.render()
                 if frame is None:
                     raise RenderError(f"{policy.env_id} returned no frame in rgb_array mode")
                 episode_frames.append(np.asarray(frame))
                 success = bool(success_of(info))
-                if terminated:  # an env that ends its episodes on success (PointMaze)
+                if terminated or truncated:  # an env that ends its episodes on success (PointMaze)
                     break
             text = f"{policy.env_id} episode {i + 1}/{episodes}: {'success' if success else 'failure'}"
             frames += [_caption(f, text, success) for f in episode_frames]

@@ -147,7 +147,7 @@ def load(
     """Parse and check a spec: every env exists, every setting is known, demo dependencies are acyclic.
     ``seeds``: only these of the spec's seeds; ``variants_only``: only these variants and the teachers
     they take demos from (a sweep run in parts; each run's settings are those of the whole spec)."""
-    from herkit.envs import EnvError, check_env_id
+    from herkit.envs import EnvError, check_env_id, probe
 
     spec = _read_spec(path)
     head = spec.get("sweep", {})
@@ -231,6 +231,16 @@ def load(
                     run.settings["dataset"] = str(source)
                 runs[(env, name, int(seed))] = run
     chosen = [run for run in runs.values() if run.variant in wanted]
+    made: set[str] = set()
+    for run in chosen:  # each env with its kwargs made once now: bad kwargs fail here, not in every run
+        kwargs = make_config(run.settings, quiet=True).env.env_kwargs
+        key = json.dumps([run.env_id, kwargs], sort_keys=True)
+        if key not in made:
+            try:
+                probe(run.env_id, kwargs)
+            except EnvError as exc:
+                raise SweepError(f"{path}: {exc}") from None
+            made.add(key)
     return Sweep(chosen, out, jobs or int(head.get("jobs", available_cores())), path, log)
 
 
