@@ -77,13 +77,14 @@ def test_env_kwargs_in_toml_tables_and_describe_round_trip(tmp_path):
 @pytest.mark.integration
 def test_own_env_trains_resumes_and_evaluates_with_its_kwargs(tmp_path):
     run = tmp_path / "run"
-    kwargs = '{"distance_threshold": 0.25}'
+    kwargs = '{"distance_threshold": 5.0}'  # every state is within 5 of the goal: success 1.0, with the kwargs
     r = run_herkit(
         "train",
         "--env",
         POINT,
         "--env-kwargs",
         kwargs,
+        "--no-clip-return",  # no unreached goal to read the reward range off
         *SMALL,
         "--epochs",
         "1",
@@ -96,15 +97,19 @@ def test_own_env_trains_resumes_and_evaluates_with_its_kwargs(tmp_path):
     meta = json.loads((run / "config.json").read_text())
     assert meta["config"]["env"] == {
         "env_id": POINT,
-        "env_kwargs": {"distance_threshold": 0.25},
+        "env_kwargs": {"distance_threshold": 5.0},
         "fetch_fast_obs": True,
     }
-    assert meta["env_spec"]["env_kwargs"] == {"distance_threshold": 0.25}
+    assert meta["env_spec"]["env_kwargs"] == {"distance_threshold": 5.0}
     r = run_herkit("train", "--resume", str(run), "--epochs", "2")
     assert r.returncode == 0, r.stderr
+    rows = (run / "progress.csv").read_text().splitlines()
+    header = rows[0].split(",")
+    assert [float(row.split(",")[header.index("test/success_rate")]) for row in rows[1:]] == [1.0, 1.0]
     ev = run_herkit("eval", str(run), "--episodes", "4", "--json")
     assert ev.returncode == 0, ev.stderr
-    assert json.loads(ev.stdout)["env_id"] == POINT
+    result = json.loads(ev.stdout)  # at the default threshold (0.1) a 2-epoch policy would not be at 1.0
+    assert result["env_id"] == POINT and result["success_rate"] == 1.0
 
 
 def toward_goal(obs, goal):
