@@ -222,6 +222,10 @@ def plot(
             from matplotlib.ticker import MaxNLocator
 
             ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        elif x == "env_steps":
+            from matplotlib.ticker import EngFormatter
+
+            ax.xaxis.set_major_formatter(EngFormatter(sep=""))  # 200k, 1M: no run-together digits
         ax.set_xlabel(xlabel)
         ax.set_ylabel(f"{metric} ({band_text})")
         if metric.endswith("success_rate"):
