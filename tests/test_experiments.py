@@ -66,6 +66,17 @@ def test_curves_and_report_numbers_exactly(tmp_path):
     assert results.sweep_gaps([tmp_path]) == [
         "- FetchPush-v4/td3-demos/s2: skipped (its demonstrator recorded no successes)"
     ]
+    # interrupted in the summary, then resumed to its epochs outside the sweep: no longer a gap
+    late = tmp_path / "FetchPush-v4" / "late" / "s1"
+    late.mkdir(parents=True)
+    (late / "config.json").write_text(json.dumps({"config": {"train": {"epochs": 2}}}))
+    (late / "progress.csv").write_text("epoch,test/success_rate\n1,0.1\n")
+    runs_json["FetchPush-v4/late/s1"] = {"state": "interrupted", "message": ""}
+    (tmp_path / "sweep.json").write_text(json.dumps({"spec": "s.toml", "runs": runs_json}))
+    assert results.sweep_gaps([tmp_path])[-1] == "- FetchPush-v4/late/s1: interrupted"
+    (late / "progress.csv").write_text("epoch,test/success_rate\n1,0.1\n2,0.2\n")
+    assert len(results.sweep_gaps([tmp_path])) == 1
+    (late / "progress.csv").unlink()
     reference = tmp_path / "paper.toml"
     reference.write_text('["FetchPush-v4"]\n"TD3+HER (1 worker)" = "~0.9 at epoch 3"\n')
     assert main(["report", str(tmp_path), "-o", str(tmp_path / "r.md"), "--reference", str(reference)]) == 0

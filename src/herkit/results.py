@@ -289,6 +289,17 @@ def report(runs: list[Run], metric: str = "test/success_rate") -> list[ReportRow
     return rows
 
 
+def _finished_since(run: Path) -> bool:
+    """A run the sweep summary lists as not done, but whose progress.csv has since reached its epochs
+    (resumed with ``herkit train --resume`` outside the sweep)."""
+    try:
+        epochs = int(json.loads((run / "config.json").read_text())["config"]["train"]["epochs"])
+        rows = (run / "progress.csv").read_text().strip().splitlines()
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    return len(rows) - 1 >= epochs
+
+
 def sweep_gaps(paths: list[str | Path]) -> list[str]:
     """Runs a sweep summary (``sweep.json`` in one of ``paths``) lists as not done, with the reason."""
     lines = []
@@ -301,7 +312,7 @@ def sweep_gaps(paths: list[str | Path]) -> list[str]:
         except (OSError, ValueError, KeyError) as exc:
             raise ResultsError(f"{summary} is not a sweep summary: {exc}") from None
         for name, run in runs.items():
-            if run.get("state") != "done":
+            if run.get("state") != "done" and not _finished_since(root / name):
                 reason = f" ({run['message']})" if run.get("message") else ""
                 lines.append(f"- {name}: {run.get('state')}{reason}")
     return lines
