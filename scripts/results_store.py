@@ -18,12 +18,13 @@ starts them again. A run directory that exists already is never touched.
 from __future__ import annotations
 
 import argparse
-import json
 import shutil
 import subprocess
 import sys
 import tarfile
 from pathlib import Path
+
+from herkit.results import epochs_of
 
 SMALL_FILES = ("progress.csv", "config.json", "sweep_run.json")
 DEMOS_ARCHIVE = "demos.tar.xz"
@@ -32,20 +33,6 @@ DEMOS_ARCHIVE = "demos.tar.xz"
 def run_dirs(root: Path) -> list[Path]:
     """Every directory under ``root`` that holds a progress.csv, sorted."""
     return sorted(p.parent for p in root.rglob("progress.csv"))
-
-
-def epochs(run: Path) -> int:
-    lines = (run / "progress.csv").read_text().strip().splitlines()
-    return max(0, len(lines) - 1)
-
-
-def target_epochs(run: Path) -> int | None:
-    """The epochs the run was asked for (config.json's train.epochs), or None if unknown."""
-    try:
-        config = json.loads((run / "config.json").read_text())
-        return int(config["config"]["train"]["epochs"])
-    except (OSError, KeyError, TypeError, ValueError):
-        return None
 
 
 def collect(sweep: Path, results: Path, demos: bool) -> None:
@@ -64,7 +51,7 @@ def collect(sweep: Path, results: Path, demos: bool) -> None:
         if (run / "checkpoints" / "latest.pt").is_file():
             cmd = [*herkit, "export", str(run), "--checkpoint", "latest", "-o", str(dest / "policy.pt")]
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
-        print(f"{run} -> {dest} ({epochs(run)} epochs)")
+        print(f"{run} -> {dest} ({epochs_of(run)[0]} epochs)")
     if (sweep / "sweep.json").is_file():
         shutil.copy2(sweep / "sweep.json", results / "sweep.json")
 
@@ -72,7 +59,7 @@ def collect(sweep: Path, results: Path, demos: bool) -> None:
 def restore(results: Path, sweep: Path) -> None:
     for kept in run_dirs(results):
         run = sweep / kept.relative_to(results)
-        done, target = epochs(kept), target_epochs(kept)
+        done, target = epochs_of(kept)
         if target is None or done < target:
             print(f"skip {run}: {done} of {target or '?'} epochs (the sweep runs it again)")
             continue

@@ -28,7 +28,7 @@ from herkit.errors import HerkitError
 from herkit.policy import Policy
 from herkit.replay import EPISODE_KEYS, episode_shapes
 from herkit.rollout import EpisodeBatch
-from herkit.spec import SUCCESS_KEYS, EnvSpec, RewardFn, success_of
+from herkit.spec import EnvSpec, RewardFn, success_key, success_of
 
 FORMAT = "herkit-demos/1"
 
@@ -276,13 +276,9 @@ def _minari_data_path(source: str) -> Path:
 
 
 def _minari_success(infos: Any) -> bool:
-    """A Minari episode's success: its infos' success key (see herkit.spec.SUCCESS_KEYS) at the last step."""
-    if not isinstance(infos, dict):
-        return False
-    for key in SUCCESS_KEYS:
-        if key in infos:
-            return bool(np.asarray(infos[key])[-1])
-    return False
+    """A Minari episode's success: its infos' success key (herkit.spec.success_key) at the last step."""
+    key = success_key(infos) if isinstance(infos, dict) else None
+    return bool(np.asarray(infos[key])[-1]) if key else False
 
 
 def load_minari(source: str) -> DemoSet:
@@ -344,7 +340,7 @@ def load_minari(source: str) -> DemoSet:
         success=success,
         epochs=epochs,
         metadata=metadata,
-        env_kwargs=meta["herkit_spec"].get("env_kwargs") if isinstance(meta.get("herkit_spec"), dict) else None,
+        env_kwargs=meta.get("herkit_spec", {}).get("env_kwargs"),
     )
 
 

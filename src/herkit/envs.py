@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from herkit.errors import HerkitError
-from herkit.spec import SUCCESS_KEYS, EnvSpec, RewardFn
+from herkit.spec import EnvSpec, RewardFn, success_key
 
 FETCH_IDS = ("FetchReach-v4", "FetchPush-v4", "FetchSlide-v4", "FetchPickAndPlace-v4")
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
@@ -190,7 +190,7 @@ def check_success_info(env: gym.Env[Any, Any], env_id: str) -> None:
     (herkit's success rates, test episodes and demos read it; without it they would all be 0)."""
     env.reset(seed=0)
     info = env.step(np.zeros(env.action_space.shape, env.action_space.dtype))[-1]
-    if not any(key in info for key in SUCCESS_KEYS):
+    if success_key(info) is None:
         keys = ", ".join(sorted(map(str, info))) or "none"
         raise EnvError(
             f"{env_id} does not say when its goal is reached: herkit needs info['is_success'] (or "
@@ -198,9 +198,9 @@ def check_success_info(env: gym.Env[Any, Any], env_id: str) -> None:
         )
 
 
-def check_vectorised_reward(env: gym.Env[Any, Any], reward_fn: RewardFn, env_id: str) -> None:
-    """EnvError unless ``compute_reward`` takes batches of goals (HER relabels whole batches at once)."""
-    obs, _ = env.reset(seed=0)
+def check_vectorised_reward(obs: dict[str, Any], reward_fn: RewardFn, env_id: str) -> None:
+    """EnvError unless ``compute_reward`` takes batches of goals (HER relabels whole batches at once);
+    ``obs``: one observation of the env."""
     achieved = np.stack([np.asarray(obs["achieved_goal"])] * 2)
     desired = np.stack([np.asarray(obs["desired_goal"])] * 2)
     try:
@@ -217,14 +217,15 @@ def check_vectorised_reward(env: gym.Env[Any, Any], reward_fn: RewardFn, env_id:
         )
 
 
-def ends_on_success(env: gym.Env[Any, Any]) -> bool:
+def ends_on_success(env: gym.Env[Any, Any], obs: dict[str, Any]) -> bool:
     """Whether the env ends an episode when its goal is reached: gymnasium-robotics' GoalEnv API has
     ``compute_terminated(achieved_goal, desired_goal, info)`` (False for Fetch and the Shadow Hand,
-    true at the goal for PointMaze with continuing_task=False); an env without it is taken not to."""
+    true at the goal for PointMaze with continuing_task=False); an env without it is taken not to.
+    ``obs``: one observation of the env, whose goal is taken as reached."""
     compute_terminated = getattr(env.unwrapped, "compute_terminated", None)
     if not callable(compute_terminated):
         return False
-    goal = np.asarray(env.reset(seed=0)[0]["desired_goal"])
+    goal = np.asarray(obs["desired_goal"])
     try:
         return bool(compute_terminated(goal, goal.copy(), {}))
     except Exception:  # a compute_terminated that needs more of info than it gets here
@@ -236,11 +237,12 @@ def probe(env_id: str, kwargs: dict[str, Any] | None = None) -> tuple[EnvSpec, R
     an env that does not report success)."""
     env = make_env(env_id, kwargs)
     try:
-        check_success_info(env, env_id)
         reward_fn = reward_function(env)
-        check_vectorised_reward(env, reward_fn, env_id)
+        obs, _ = env.reset(seed=0)
+        check_vectorised_reward(obs, reward_fn, env_id)
+        ends = ends_on_success(env, obs)
+        check_success_info(env, env_id)
         spec = env_spec(env, env_id, kwargs)
-        ends = ends_on_success(env)
         spec = dataclasses.replace(spec, reward_range=reward_range(env, reward_fn), ends_on_success=ends)
     finally:
         env.close()

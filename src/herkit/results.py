@@ -289,15 +289,24 @@ def report(runs: list[Run], metric: str = "test/success_rate") -> list[ReportRow
     return rows
 
 
+def epochs_of(run: Path) -> tuple[int, int | None]:
+    """(epochs in the run directory's progress.csv, epochs its config.json asked for or None)."""
+    try:
+        done = max(0, len((run / "progress.csv").read_text().strip().splitlines()) - 1)
+    except OSError:
+        done = 0
+    try:
+        target = int(json.loads((run / "config.json").read_text())["config"]["train"]["epochs"])
+    except (OSError, ValueError, KeyError, TypeError):
+        target = None
+    return done, target
+
+
 def _finished_since(run: Path) -> bool:
     """A run the sweep summary lists as not done, but whose progress.csv has since reached its epochs
     (resumed with ``herkit train --resume`` outside the sweep)."""
-    try:
-        epochs = int(json.loads((run / "config.json").read_text())["config"]["train"]["epochs"])
-        rows = (run / "progress.csv").read_text().strip().splitlines()
-    except (OSError, ValueError, KeyError, TypeError):
-        return False
-    return len(rows) - 1 >= epochs
+    done, target = epochs_of(run)
+    return target is not None and done >= target
 
 
 def sweep_gaps(paths: list[str | Path]) -> list[str]:

@@ -16,12 +16,15 @@ RewardFn = Callable[[np.ndarray, np.ndarray, Any], np.ndarray]
 SUCCESS_KEYS = ("is_success", "success")
 
 
+def success_key(info: Any) -> str | None:
+    """The first of :data:`SUCCESS_KEYS` in ``info`` (a step's info, or a dataset's infos), or None."""
+    return next((key for key in SUCCESS_KEYS if key in info), None)
+
+
 def success_of(info: Any) -> float:
-    """Whether a step's ``info`` reports the goal reached (1.0) or not (0.0), from :data:`SUCCESS_KEYS`."""
-    for key in SUCCESS_KEYS:
-        if key in info:
-            return float(info[key])
-    return 0.0
+    """Whether a step's ``info`` reports the goal reached (1.0) or not (0.0)."""
+    key = success_key(info)
+    return float(info[key]) if key else 0.0
 
 
 @dataclass(frozen=True)

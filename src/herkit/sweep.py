@@ -147,7 +147,7 @@ def load(
     """Parse and check a spec: every env exists, every setting is known, demo dependencies are acyclic.
     ``seeds``: only these of the spec's seeds; ``variants_only``: only these variants and the teachers
     they take demos from (a sweep run in parts; each run's settings are those of the whole spec)."""
-    from herkit.envs import EnvError, check_env_id, probe
+    from herkit.envs import EnvError, probe
 
     spec = _read_spec(path)
     head = spec.get("sweep", {})
@@ -164,11 +164,6 @@ def load(
         raise SweepError(f"{path}: [sweep] needs envs = [...]")
     if not variants:
         raise SweepError(f"{path}: no [variants.NAME] tables")
-    for env in envs:
-        try:
-            check_env_id(env)
-        except EnvError as exc:
-            raise SweepError(f"{path}: {exc}") from None
     defaults = flatten(spec.get("defaults", {}), source=str(path))
     teachers = {name: v.get("demos_from") for name, v in variants.items() if v.get("demos_from")}
     for name, v in variants.items():
@@ -232,7 +227,7 @@ def load(
                 runs[(env, name, int(seed))] = run
     chosen = [run for run in runs.values() if run.variant in wanted]
     made: set[str] = set()
-    for run in chosen:  # each env with its kwargs made once now: bad kwargs fail here, not in every run
+    for run in chosen:  # each env with its kwargs made once now: a bad id or kwargs fail here, not in every run
         kwargs = make_config(run.settings, quiet=True).env.env_kwargs
         key = json.dumps([run.env_id, kwargs], sort_keys=True)
         if key not in made:
