@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+from herkit import sweep
 from herkit.cli import main
 from herkit.config import ConfigError, describe, load_file, make_config, resolve
 from herkit.envs import EnvError, make_env, probe
@@ -72,6 +73,18 @@ def test_env_kwargs_in_toml_tables_and_describe_round_trip(tmp_path):
     assert resolve(make_config(load_file(again)), 20) == resolved
     with pytest.raises(ConfigError, match="env_kwargs must be a table"):
         make_config({"env_kwargs": 3})
+
+
+def test_a_sweep_over_a_module_env_gets_a_plain_directory_name(tmp_path):
+    spec = tmp_path / "s.toml"
+    spec.write_text(f'[sweep]\nenvs = ["{POINT}"]\nout = "{tmp_path / "out"}"\n[variants.a]\n')
+    (run,) = sweep.load(spec).runs
+    assert run.out == tmp_path / "out" / "tests.goal_envs_PointGoal-v0" / "a" / "s0"  # no ':' (Windows, shells)
+    assert run.env_id == POINT and run.settings["env_id"] == POINT
+    clash = tmp_path / "c.toml"
+    clash.write_text(f'[sweep]\nenvs = ["{POINT}", "tests.goal_envs_PointGoal-v0"]\n[variants.a]\n')
+    with pytest.raises(sweep.SweepError, match="would share the run directory tests.goal_envs_PointGoal-v0"):
+        sweep.load(clash)
 
 
 @pytest.mark.integration

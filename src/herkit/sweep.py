@@ -18,7 +18,7 @@ A spec (TOML or YAML)::
     demos_from = "td3"
     demos_record = 100    # herkit demos record TEACHER --episodes 100 --checkpoint latest
 
-Runs go to ``OUT/ENV/VARIANT/sSEED``. A variant named in some ``demos_from``
+Runs go to ``OUT/ENV/VARIANT/sSEED`` (ENV with ':' and '/' as '_'). A variant named in some ``demos_from``
 records its demos (``record_demos``: every successful test episode while it trains), and its
 students start when it finishes; a student with ``demos_record = N`` learns instead from N
 successful episodes of the teacher's final policy (``demos_checkpoint = "best"`` for its best),
@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -114,6 +115,11 @@ class Sweep:
 
     def ready(self, run: SweepRun) -> bool:
         return run.teacher is None or run.teacher.state == "done"
+
+
+def env_dir_name(env_id: str) -> str:
+    """A run directory name for an env id: ``mypkg.envs:Goal-v0`` -> ``mypkg.envs_Goal-v0`` (no ':' or '/')."""
+    return re.sub(r"[^-.\w]", "_", env_id)
 
 
 def _read_spec(path: Path) -> dict[str, Any]:
@@ -201,6 +207,11 @@ def load(
                 wanted.add(chain)
                 chain = teachers.get(chain)
     out = out or Path(head.get("out", Path("runs") / "sweeps" / path.stem))
+    dirs: dict[str, str] = {}
+    for env in envs:  # 'a:b' and 'a_b' would share a directory
+        other = dirs.setdefault(env_dir_name(env), env)
+        if other != env:
+            raise SweepError(f"{path}: env ids {other!r} and {env!r} would share the run directory {env_dir_name(env)}")
     runs: dict[tuple[str, str, int], SweepRun] = {}
     order = sorted(variants, key=lambda n: n in teachers)  # teachers first
     for env in envs:
@@ -209,7 +220,8 @@ def load(
                 v = {k: x for k, x in variants[name].items() if k not in SWEEP_KEYS}
                 settings = {**defaults, **flatten(v, source=name), "env_id": env, "seed": int(seed)}
                 epochs, stop_at = _targets(settings)
-                run = SweepRun(env, name, int(seed), out / env / name / f"s{seed}", settings, epochs, stop_at)
+                where = out / env_dir_name(env) / name / f"s{seed}"
+                run = SweepRun(env, name, int(seed), where, settings, epochs, stop_at)
                 recorders = [n for n, t in teachers.items() if t == name and "demos_record" not in variants[n]]
                 if recorders:
                     run.settings["record_demos"] = True
