@@ -88,6 +88,16 @@ MUTANTS: list[tuple[str, str, str, str]] = [
      "tau = torch.arange(m, device=quantiles.device, dtype=quantiles.dtype) / m"),
     ("tanh correction dropped from the log density", "losses.py",
      "squash = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))", "squash = 0.0 * u"),
+    ("'future' drawn up to the time limit and clipped to a short episode's end", "her.py",
+     'future = relabel_indices(t, length, "future" if strategy == "futureactual" else strategy, rng)',
+     'future = np.minimum(relabel_indices(t, episodes.horizon, "future" if strategy == "futureactual" '
+     'else strategy, rng), length)'),
+    ("test success = success at any step, not at the episode's last", "rollout.py",
+     "final_success = np.where(running, success, final_success)",
+     "final_success = np.maximum(final_success, np.where(running, success, 0))"),
+    ("an env's own early truncation stored as a terminal", "rollout.py",
+     "lengths[stop], terminated_at_end[stop] = t + 1, terminated[stop]",
+     "lengths[stop], terminated_at_end[stop] = t + 1, (terminated | truncated)[stop]"),
 ]  # fmt: skip
 
 

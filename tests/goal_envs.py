@@ -60,6 +60,13 @@ class PointGoalEnv(gym.Env):
         return self._obs(), reward, terminated, False, info
 
 
+class WrongKeysEnv(PointGoalEnv):
+    """Declares the goal keys in its observation space but returns others from reset: one line, too."""
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {"observation": self.pos.copy(), "goal": self.goal.copy()}
+
+
 class NotAGoalEnv(gym.Env):
     """A plain Box observation: herkit must refuse it with one line."""
 
@@ -77,3 +84,4 @@ gym.register("PointGoal-v0", entry_point=PointGoalEnv, max_episode_steps=20)
 gym.register("PointGoalEndsOnSuccess-v0", entry_point=PointGoalEnv, max_episode_steps=20,
              kwargs={"terminate_on_success": True})  # fmt: skip
 gym.register("NotAGoal-v0", entry_point=NotAGoalEnv, max_episode_steps=20)
+gym.register("WrongKeys-v0", entry_point=WrongKeysEnv, max_episode_steps=20)

@@ -1,6 +1,8 @@
 """A user's own goal env through the CLI: Gymnasium's MODULE:ID syntax, env kwargs, and the errors."""
 
 import json
+import shlex
+from pathlib import Path
 
 import pytest
 
@@ -33,6 +35,10 @@ def test_module_syntax_imports_the_module_and_makes_its_env_with_kwargs():
         ("tests.goal_envs:NotAGoal-v0", None, "is not a goal env"),
         (POINT, {"success_key": None}, "does not say when its goal is reached: herkit needs info['is_success']"),
         (POINT, {"vectorised": False}, "compute_reward must be vectorised: for goals of shape (2, 2) it returned"),
+        # kwargs gym.make takes but the env cannot use: it fails on its first reset or step
+        (POINT, {"speed": "fast"}, 'with env kwargs {"speed": "fast"} failed when first reset and stepped'),
+        ("tests.goal_envs:WrongKeys-v0", None, "WrongKeys-v0 failed when first reset and stepped: AssertionError"),
+        ("tests.broken_env_module:Any-v0", None, "RuntimeError: boom at import"),
     ],
 )
 def test_bad_envs_are_env_errors(env_id, kwargs, message):
@@ -51,6 +57,9 @@ def test_bad_envs_are_env_errors(env_id, kwargs, message):
         (["--env", POINT, "--env-kwargs", "[1, 2]"], "env_kwargs must be a table of settings"),
         (["--env", "tests.goal_envs:NotAGoal-v0"], "is not a goal env"),
         (["--env", POINT, "--env-kwargs", '{"success_key": null}'], "its info has distance"),
+        (["--env", POINT, "--env-kwargs", '{"speed": "fast"}'], "failed when first reset and stepped"),
+        (["--env", "tests.goal_envs:WrongKeys-v0"], "WrongKeys-v0"),
+        (["--env", "tests.broken_env_module:Any-v0"], "boom at import"),
     ],
 )
 def test_bad_env_input_is_one_line_and_exit_2(capsys, tmp_path, argv, message):
@@ -85,6 +94,25 @@ def test_a_sweep_over_a_module_env_gets_a_plain_directory_name(tmp_path):
     clash.write_text(f'[sweep]\nenvs = ["{POINT}", "tests.goal_envs_PointGoal-v0"]\n[variants.a]\n')
     with pytest.raises(sweep.SweepError, match="would share the run directory tests.goal_envs_PointGoal-v0"):
         sweep.load(clash)
+
+
+@pytest.mark.integration
+def test_the_readme_example_env_trains_and_evaluates_as_documented(tmp_path):
+    """The README's own-env example, as a user copies it: its command, run where the file is."""
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    code = readme.split("```python\n# mygoals.py")[1].split("```")[0]
+    (tmp_path / "mygoals.py").write_text("# mygoals.py" + code)
+    command = code.splitlines()[0].split("train with: ")[1]
+    assert command == "herkit train --env mygoals:Point-v0 --env-kwargs '{\"speed\": 0.3}'"
+    r = run_herkit(*shlex.split(command)[1:], *SMALL, "--epochs", "1", "--out", "run", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "Warning" not in r.stderr, r.stderr  # no Gymnasium checker warning either
+    meta = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert meta["config"]["env"]["env_id"] == "mygoals:Point-v0" and meta["env_spec"]["ends_on_success"] is True
+    assert meta["env_spec"]["env_kwargs"] == {"speed": 0.3} and meta["env_spec"]["reward_range"] == [-1.0, 0.0]
+    ev = run_herkit("eval", "run", "--episodes", "4", "--json", cwd=tmp_path)
+    assert ev.returncode == 0, ev.stderr
+    assert json.loads(ev.stdout)["episodes"] == 4
 
 
 @pytest.mark.integration

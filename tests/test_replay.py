@@ -93,10 +93,12 @@ def test_variable_length_episodes_take_their_own_rows_and_sample_within_themselv
     # transitions are uniform: an episode is drawn in proportion to its length (3 : 5 : 1)
     share = np.bincount(tr.episode, minlength=3) / len(tr.episode)
     np.testing.assert_allclose(share, [3 / 9, 5 / 9, 1 / 9], atol=0.01)
-    # 'future' stays uniform over t + 1 .. T_i within each episode
-    first = tr.episode == 1
-    counts = np.bincount(tr.goal[first & (tr.t == 0), 1].astype(int), minlength=6)[1:]
-    assert counts.min() > 0.85 * counts.mean()
+    # 'future' stays uniform over t + 1 .. T_i within each episode: in a short one too (not drawn up to
+    # the time limit and clipped to the episode's end, which would pile goals on its last step)
+    for episode, length in ((0, 3), (1, 5)):
+        at_0 = (tr.episode == episode) & (tr.t == 0)
+        counts = np.bincount(tr.goal[at_0, 1].astype(int), minlength=length + 1)[1:]
+        assert len(counts) == length and counts.min() > 0.85 * counts.mean()
     # all relabelled (prob 1): terminal where the new goal is reached (first-visit success), since this
     # env ends episodes; the env's own termination belongs to the goal it had
     assert np.array_equal(tr.terminal, tr.goal[:, 1] == tr.t + 1)

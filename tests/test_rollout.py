@@ -34,6 +34,47 @@ def test_episode_arrays_follow_the_time_convention():
     assert batch.returns[0] == pytest.approx(returns)
 
 
+class ScriptedPool:
+    """Envs whose steps follow a script (one row per env): success, terminated, truncated at each step;
+    an env not active stays where it is, as EnvPool's."""
+
+    def __init__(self, spec, success, terminated, truncated):
+        self.spec, self.n_envs = spec, len(success)
+        self.script = [np.asarray(x) for x in (success, terminated, truncated)]
+        self.t = np.zeros(self.n_envs, int)
+
+    def _obs(self):
+        s, t = self.spec, self.t.astype(np.float32)[:, None]
+        goal = np.zeros((self.n_envs, s.goal_dim), np.float32)
+        return {"observation": t.repeat(s.obs_dim, 1), "achieved_goal": t.repeat(s.goal_dim, 1), "desired_goal": goal}
+
+    def reset(self, seeds):
+        self.t[:] = 0
+        return self._obs()
+
+    def step(self, actions, active=None):
+        rows = np.arange(self.n_envs)
+        success, terminated, truncated = (x[rows, self.t] for x in self.script)
+        self.t += 1 if active is None else active
+        return self._obs(), success - 1.0, terminated.astype(bool), truncated.astype(bool), success.astype(float)
+
+
+def test_episode_ends_success_and_terminated_follow_the_env(spec):
+    """Success is is_success at an episode's own last step (not at any step); an env's own early
+    truncation ends the episode without making it terminal (it still bootstraps); termination does."""
+    success = [[0, 1, 0, 0, 0], [0, 0, 1, 0, 0], [0, 1, 0, 0, 0], [0, 0, 0, 0, 1]]
+    terminated = [[0, 0, 0, 0, 0], [0, 0, 0, 0, 0], [0, 1, 0, 0, 0], [0, 0, 0, 0, 1]]
+    truncated = [[0, 0, 0, 0, 0], [0, 0, 1, 0, 0], [0, 0, 0, 0, 0], [0, 0, 0, 0, 0]]
+    pool = ScriptedPool(spec, success, terminated, truncated)
+    batch = run_episodes(pool, spec, random_act(spec), seeds=[0, 1, 2, 3])
+    assert batch.episodes["lengths"].tolist() == [5, 3, 2, 5]
+    assert batch.episodes["terminated"].tolist() == [False, False, True, True]
+    assert batch.success.tolist() == [0.0, 1.0, 1.0, 1.0]  # env 0 passed its goal at step 2 and left it
+    assert batch.returns.tolist() == [-4.0, -2.0, -1.0, -4.0]
+    obs = batch.episodes["obs"][:, :, 0]  # rows after an episode's end repeat its last observation
+    assert obs[1].tolist() == [0, 1, 2, 3, 3, 3] and obs[2].tolist() == [0, 1, 2, 2, 2, 2]
+
+
 def test_stored_rewards_equal_compute_reward():
     """The GoalEnv invariant for every stored transition, with and without relabelling."""
     spec, reward_fn = probe("FetchReach-v4")

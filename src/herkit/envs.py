@@ -72,7 +72,8 @@ def _import_env_module(env_id: str) -> str:
             " (install it, or run herkit where it is, or put it on PYTHONPATH)" if isinstance(exc, ImportError) else ""
         )
         raise EnvError(
-            f"cannot import module {module!r} for env {env_id!r}: {type(exc).__name__}: {exc}{hint}"
+            f"cannot import module {module!r} for env {env_id!r}: {type(exc).__name__}: "
+            f"{str(exc).splitlines()[0] if str(exc) else ''}{hint}"
         ) from None
     if name not in gym.registry:
         mine = sorted(k for k, v in gym.registry.items() if _defined_in(v.entry_point, module))
@@ -115,10 +116,7 @@ def make_env(
     try:
         env = gym.make(name, **kwargs)
     except Exception as exc:  # gym.make raises many kinds: bad kwargs, broken installs
-        given = (
-            f" with env kwargs {json.dumps({k: v for k, v in kwargs.items() if k != 'render_mode'})}" if kwargs else ""
-        )
-        raise EnvError(f"cannot make {env_id}{given}: {type(exc).__name__}: {exc}".splitlines()[0]) from None
+        raise EnvError(f"cannot make {env_id}{_with_kwargs(kwargs)}: {_first_line(exc)}") from None
     check_goal_env(env, env_id)
     if fast_obs:
         from herkit.fast_fetch import FastFetchObservations, supports
@@ -128,13 +126,26 @@ def make_env(
     return env
 
 
+def _with_kwargs(kwargs: dict[str, Any]) -> str:
+    return f" with env kwargs {json.dumps(kwargs, default=repr)}" if kwargs else ""
+
+
+def _first_line(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}".splitlines()[0]
+
+
 def check_goal_env(env: gym.Env[Any, Any], env_id: str) -> None:
     space = env.observation_space
     if not isinstance(space, gym.spaces.Dict) or any(k not in space.spaces for k in GOAL_KEYS):
         env.close()
+        got = (
+            f"its keys are {', '.join(map(str, space.spaces))}"
+            if isinstance(space, gym.spaces.Dict)
+            else f"got {type(space).__name__}"
+        )
         raise EnvError(
             f"{env_id} is not a goal env: herkit needs a Dict observation with keys "
-            f"{', '.join(GOAL_KEYS)} and a vectorised compute_reward (got {type(space).__name__})"
+            f"{', '.join(GOAL_KEYS)} and a vectorised compute_reward ({got})"
         )
     if not callable(getattr(env.unwrapped, "compute_reward", None)):
         env.close()
@@ -239,11 +250,20 @@ def probe(env_id: str, kwargs: dict[str, Any] | None = None) -> tuple[EnvSpec, R
     try:
         reward_fn = reward_function(env)
         obs, _ = env.reset(seed=0)
+        if not isinstance(obs, dict) or any(k not in obs for k in GOAL_KEYS):
+            got = ", ".join(map(str, obs)) if isinstance(obs, dict) else type(obs).__name__
+            raise EnvError(f"{env_id}: reset() returned an observation without {', '.join(GOAL_KEYS)} (it has {got})")
         check_vectorised_reward(obs, reward_fn, env_id)
         ends = ends_on_success(env, obs)
         check_success_info(env, env_id)
         spec = env_spec(env, env_id, kwargs)
         spec = dataclasses.replace(spec, reward_range=reward_range(env, reward_fn), ends_on_success=ends)
+    except EnvError:
+        raise
+    except Exception as exc:  # the env fails on its first reset or step: kwargs it takes but cannot use
+        raise EnvError(
+            f"{env_id}{_with_kwargs(dict(kwargs or {}))} failed when first reset and stepped: {_first_line(exc)}"
+        ) from None
     finally:
         env.close()
     return spec, reward_fn
