@@ -4,6 +4,7 @@ and random-stream state of each checkpoint (latest.pt, best.pt, the replay buffe
 
     .venv/bin/python scripts/bitwise_check.py                 # against HEAD (uncommitted changes vs HEAD)
     .venv/bin/python scripts/bitwise_check.py --ref 1a2b3c4   # against any commit
+    .venv/bin/python scripts/bitwise_check.py --scenarios reach-td3 reach-ddpg   # only these
 
 Scenarios: FetchReach TD3 and DDPG (fixed seed), a 2-epoch TD3 run with demos recorded by a
 teacher run, and a --processes 2 run. The reference runs from a temporary git worktree of REF,
@@ -58,13 +59,14 @@ SCENARIOS: dict[str, list[str]] = {
 TIMING = ("wall_s", "epoch_s", "time/")
 
 
-def run_all(src: Path, out: Path) -> None:
+def run_all(src: Path, out: Path, names: list[str]) -> None:
     env = {**os.environ, "PYTHONPATH": str(src), "PYTHONHASHSEED": "0"}
     where = subprocess.run([sys.executable, "-c", "import herkit; print(herkit.__file__)"], env=env, cwd=out,
                            capture_output=True, text=True, check=True).stdout.strip()  # fmt: skip
     if not Path(where).is_relative_to(src):
         raise SystemExit(f"PYTHONPATH={src} imports herkit from {where}; cannot compare")
-    for name, argv in SCENARIOS.items():
+    for name in names:
+        argv = SCENARIOS[name]
         extra = ["--demos", str(out / "teacher" / "demos")] if name == "demos" else []
         cmd = [sys.executable, "-m", "herkit", "train", *argv, *extra, "--out", str(out / name)]
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=out)
@@ -178,7 +180,10 @@ def buffer_differences(a: Path, b: Path, run: Path) -> list[str]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--ref", default="HEAD", help="the commit to compare against (default HEAD)")
+    parser.add_argument("--scenarios", nargs="+", choices=list(SCENARIOS), default=list(SCENARIOS),
+                        help="only these (default all; 'demos' needs 'teacher')")  # fmt: skip
     args = parser.parse_args()
+    names = [n for n in SCENARIOS if n in args.scenarios or (n == "teacher" and "demos" in args.scenarios)]
     with tempfile.TemporaryDirectory(prefix="herkit-bitwise-") as tmp:
         tmp_path = Path(tmp)
         worktree = tmp_path / "ref-tree"
@@ -189,12 +194,12 @@ def main() -> int:
             shutil.copytree(ROOT / "src", snapshot, ignore=shutil.ignore_patterns("__pycache__", "*.egg-info"))
             for label, src in (("ref", worktree / "src"), ("new", snapshot)):
                 (tmp_path / label).mkdir()
-                run_all(src, tmp_path / label)
+                run_all(src, tmp_path / label, names)
             bad = 0
-            for name in SCENARIOS:
+            for name in names:
                 problems = compare(tmp_path / "ref" / name, tmp_path / "new" / name)
                 status = "bitwise equal" if not problems else f"DIFFERENT: {', '.join(problems[:8])}"
-                print(f"{name:<12} {len(progress(tmp_path / 'new' / name))} epochs  {status}")
+                print(f"{name:<12} {len(progress(tmp_path / 'new' / name))} epochs  {status}", flush=True)
                 bad += bool(problems)
         finally:
             subprocess.run(["git", "worktree", "remove", "--force", str(worktree)], cwd=ROOT, capture_output=True)
