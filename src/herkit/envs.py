@@ -71,10 +71,7 @@ def _import_env_module(env_id: str) -> str:
         hint = (
             " (install it, or run herkit where it is, or put it on PYTHONPATH)" if isinstance(exc, ImportError) else ""
         )
-        raise EnvError(
-            f"cannot import module {module!r} for env {env_id!r}: {type(exc).__name__}: "
-            f"{str(exc).splitlines()[0] if str(exc) else ''}{hint}"
-        ) from None
+        raise EnvError(f"cannot import module {module!r} for env {env_id!r}: {_first_line(exc)}{hint}") from None
     if name not in gym.registry:
         mine = sorted(k for k, v in gym.registry.items() if _defined_in(v.entry_point, module))
         listed = f"it registers {', '.join(mine)}" if mine else "it registers no env"
