@@ -1,8 +1,12 @@
-"""Time one learner update (TD3 or DDPG, paper networks) on random data: device, precision, batch.
+"""Time one learner update (paper networks) on random data: learner, device, precision, batch.
 
-    python benchmarks/update_bench.py                          # cpu, fp32 and bf16, batch 256 and 1024
+    python benchmarks/update_bench.py                          # td3 on cpu, fp32 and bf16, batch 256 and 1024
     python benchmarks/update_bench.py --device cuda --precision fp32 bf16 --batch 256 1024
     python benchmarks/update_bench.py --threads 1 --json out.json
+    python benchmarks/update_bench.py --algo td3 sac tqc tqc-autograd --precision fp32 --batch 1024
+
+``tqc-autograd`` is TQC with its quantile Huber loss written as plain autograd ops (the formula,
+as herkit had it before the fused loss): the alternative to ``tqc`` in the same run.
 
 Prints ms per update with the spread over repeats, alternating the configurations
 (the machine is noisy), and writes JSON. On CUDA it synchronises around each timed block.
@@ -19,9 +23,10 @@ from pathlib import Path
 
 import torch
 
+from herkit import losses
 from herkit.config import make_config, resolve
 from herkit.envs import EnvSpec
-from herkit.learner import Learner, TensorBatch
+from herkit.learner import Learns, TensorBatch, make_learner
 
 PUSH = EnvSpec("FetchPush-v4", obs_dim=25, goal_dim=3, action_dim=4, max_action=1.0, horizon=50)
 
@@ -41,11 +46,28 @@ def random_batch(batch: int, device: torch.device, demo_rows: int = 0) -> Tensor
     )
 
 
-def time_updates(learner: Learner, batch: TensorBatch, n: int, device: torch.device) -> float:
+def autograd_quantile_huber_loss(quantiles: torch.Tensor, targets: torch.Tensor, kappa: float = 1.0) -> torch.Tensor:
+    """TQC's loss as a chain of autograd ops (what ``losses.quantile_huber_loss`` fuses)."""
+    m = quantiles.shape[-1]
+    delta = targets[None, :, None, :] - quantiles[..., None]
+    abs_delta = delta.abs()
+    huber = torch.where(abs_delta <= kappa, 0.5 * delta.square(), kappa * (abs_delta - 0.5 * kappa))
+    tau = (torch.arange(m, device=quantiles.device, dtype=quantiles.dtype) + 0.5) / m
+    weight = (tau[None, None, :, None] - (delta.detach() < 0).to(quantiles.dtype)).abs()
+    return (weight * huber).mean()
+
+
+FUSED_QUANTILE_HUBER_LOSS = losses.quantile_huber_loss
+
+
+def time_updates(learner: Learns, batch: TensorBatch, n: int, device: torch.device, algo: str = "td3") -> float:
     def sync() -> None:
         if device.type == "cuda":
             torch.cuda.synchronize()
 
+    losses.quantile_huber_loss = (  # type: ignore[assignment]
+        autograd_quantile_huber_loss if algo == "tqc-autograd" else FUSED_QUANTILE_HUBER_LOSS
+    )
     sync()
     start = time.perf_counter()
     for _ in range(n):
@@ -57,7 +79,7 @@ def time_updates(learner: Learner, batch: TensorBatch, n: int, device: torch.dev
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--algo", default="td3", choices=("td3", "ddpg"))
+    parser.add_argument("--algo", nargs="+", default=["td3"], choices=("td3", "ddpg", "sac", "tqc", "tqc-autograd"))
     parser.add_argument("--precision", nargs="+", default=["fp32", "bf16"])
     parser.add_argument("--batch", type=int, nargs="+", default=[256, 1024])
     parser.add_argument("--updates", type=int, default=100, help="updates per timed block")
@@ -70,42 +92,50 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
     device = torch.device(args.device)
-    cases = [(p, b) for b in args.batch for p in args.precision]
+    cases = [(a, p, b) for b in args.batch for p in args.precision for a in args.algo]
     learners, batches = {}, {}
-    for precision, batch in cases:
-        overrides = {"algo": args.algo, "precision": precision, **({"demos": "x"} if args.demos else {})}
+    for algo, precision, batch in cases:
+        overrides = {
+            "algo": algo.removesuffix("-autograd"),
+            "precision": precision,
+            **({"demos": "x"} if args.demos else {}),
+        }
         cfg = resolve(make_config(overrides), PUSH.horizon)
-        learners[(precision, batch)] = Learner(PUSH, cfg.agent, device, seed=0, demos=cfg.demos if args.demos else None)
-        batches[(precision, batch)] = random_batch(batch, device, batch // 2 if args.demos else 0)
-        time_updates(learners[(precision, batch)], batches[(precision, batch)], 20, device)  # warm-up
-    times: dict[tuple[str, int], list[float]] = {c: [] for c in cases}
+        case = (algo, precision, batch)
+        learners[case] = make_learner(PUSH, cfg.agent, device, seed=0, demos=cfg.demos if args.demos else None)
+        batches[case] = random_batch(batch, device, batch // 2 if args.demos else 0)
+        time_updates(learners[case], batches[case], 20, device, algo)  # warm-up
+    times: dict[tuple[str, str, int], list[float]] = {c: [] for c in cases}
     for _ in range(args.repeats):
         for case in cases:
-            times[case].append(time_updates(learners[case], batches[case], args.updates, device))
+            times[case].append(time_updates(learners[case], batches[case], args.updates, device, case[0]))
     print(
-        f"{args.algo} update on {device} ({torch.get_num_threads()} threads), ms per update, median of "
-        f"{args.repeats} x {args.updates}{' (half demo rows)' if args.demos else ''}"
+        f"update on {device} ({torch.get_num_threads()} threads), ms per update, median of "
+        f"{args.repeats} x {args.updates}{' (half demo rows)' if args.demos else ''}; ratio: this / the first learner's"
     )
     rows = []
-    for (precision, batch), ms in times.items():
+    for (algo, precision, batch), ms in times.items():
+        first = statistics.median(times[(args.algo[0], precision, batch)])
         row = {
+            "algo": algo,
             "precision": precision,
             "batch": batch,
             "median_ms": statistics.median(ms),
             "min_ms": min(ms),
             "max_ms": max(ms),
+            "ratio_to_first": statistics.median(ms) / first,
         }
         rows.append(row)
         print(
-            f"  {precision:<5} batch {batch:>5}: {row['median_ms']:7.2f} ms  (min {row['min_ms']:.2f}, "
-            f"max {row['max_ms']:.2f})"
+            f"  {algo:<12} {precision:<11} batch {batch:>5}: {row['median_ms']:7.2f} ms  (min {row['min_ms']:.2f}, "
+            f"max {row['max_ms']:.2f})  {row['ratio_to_first']:.2f}x"
         )
     if args.json:
         meta = {
             "device": str(device),
             "threads": torch.get_num_threads(),
             "torch": torch.__version__,
-            "algo": args.algo,
+            "algos": args.algo,
             "demos": args.demos,
         }
         if device.type == "cuda":

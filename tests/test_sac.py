@@ -102,6 +102,39 @@ def test_quantile_huber_loss_by_hand():
     q = quantiles.clone().requires_grad_(True)
     losses.quantile_huber_loss(q, torch.tensor([[10.0, 10.0]])).backward()
     assert (q.grad < 0).all()  # both below every target: move up
+    # by hand, -sum over atoms of weight * clamp(delta, -1, 1) / 4:
+    # q0: .25 * .5 + .25 * 1; q1: .25 * -.5 + .75 * 1
+    q = quantiles.clone().requires_grad_(True)
+    losses.quantile_huber_loss(q, targets).backward()
+    torch.testing.assert_close(q.grad, torch.tensor([[[-0.375 / 4, -0.625 / 4]]]))
+
+
+def _autograd_quantile_huber(quantiles, targets, kappa):
+    """The loss as autograd ops, straight from its formula (the fused version must match it)."""
+    m = quantiles.shape[-1]
+    delta = targets[None, :, None, :] - quantiles[..., None]
+    huber = torch.where(delta.abs() <= kappa, 0.5 * delta.square(), kappa * (delta.abs() - 0.5 * kappa))
+    tau = (torch.arange(m, dtype=quantiles.dtype) + 0.5) / m
+    return ((tau[None, None, :, None] - (delta.detach() < 0).to(quantiles.dtype)).abs() * huber).mean()
+
+
+@pytest.mark.parametrize("kappa, chunk", [(1.0, 128), (0.3, 128), (1.0, 5)])
+def test_fused_quantile_huber_loss_matches_autograd_in_value_and_gradient(kappa, chunk, monkeypatch):
+    monkeypatch.setattr(losses._QuantileHuber, "CHUNK", chunk)  # 5: 17 transitions in chunks of 5, 5, 5, 2
+    g = torch.Generator().manual_seed(0)
+    q = (3 * torch.randn(3, 17, 5, generator=g, dtype=torch.float64)).requires_grad_(True)
+    targets = 3 * torch.randn(17, 9, generator=g, dtype=torch.float64)
+    targets[0, 0] = q[0, 0, 0].item()  # a delta of exactly 0
+    fused = losses.quantile_huber_loss(q, targets, kappa)
+    (grad,) = torch.autograd.grad(fused, q)
+    reference = _autograd_quantile_huber(q, targets, kappa)
+    (grad_reference,) = torch.autograd.grad(reference, q)
+    torch.testing.assert_close(fused, reference)
+    torch.testing.assert_close(grad, grad_reference)
+    # the targets are constants: no gradient reaches them even when they carry one
+    t = targets.clone().requires_grad_(True)
+    losses.quantile_huber_loss(q, t, kappa).backward()
+    assert t.grad is None
 
 
 # ------------------------------------------------------------------------ learner wiring

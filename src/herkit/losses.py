@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any, cast
 
 import torch
 import torch.nn.functional as F
@@ -127,11 +128,47 @@ def truncated_quantiles(next_quantiles: torch.Tensor, drop_per_critic: int) -> t
 def quantile_huber_loss(quantiles: torch.Tensor, targets: torch.Tensor, kappa: float = 1.0) -> torch.Tensor:
     """The quantile regression loss of ``quantiles`` (n, batch, M) at the fractions tau_m = (m + 1/2) / M
     against every target atom (batch, K): mean over critics, transitions, m and atoms of
-    |tau_m - 1{delta < 0}| * huber_kappa(delta), delta = target - quantile."""
-    m = quantiles.shape[-1]
-    delta = targets[None, :, None, :] - quantiles[..., None]  # (n, batch, M, K)
-    abs_delta = delta.abs()
-    huber = torch.where(abs_delta <= kappa, 0.5 * delta.square(), kappa * (abs_delta - 0.5 * kappa))
-    tau = (torch.arange(m, device=quantiles.device, dtype=quantiles.dtype) + 0.5) / m
-    weight = (tau[None, None, :, None] - (delta.detach() < 0).to(quantiles.dtype)).abs()
-    return (weight * huber).mean()
+    |tau_m - 1{delta < 0}| * huber_kappa(delta), delta = target - quantile.
+
+    The targets are constants (TQC's are computed without gradient): the gradient flows to the
+    quantiles only. Its (n, batch, M, K) pairs make this TQC's costliest step, so it is one fused
+    function with its gradient written out (see ``_QuantileHuber``), not a chain of autograd ops."""
+    return cast(torch.Tensor, _QuantileHuber.apply(quantiles, targets.detach(), kappa))
+
+
+class _QuantileHuber(torch.autograd.Function):
+    """The quantile Huber loss with its gradient computed in the same pass.
+
+    With c = clamp(delta, -kappa, kappa): huber_kappa(delta) = c (delta - c / 2) and its derivative in
+    delta is c; the weight |tau - 1{delta < 0}| is 1/2 + (tau - 1/2) sign(delta) (at delta = 0, where the
+    two differ, huber and c are 0). So d loss / d quantile = -sum over atoms of weight * c / count.
+    Autograd's version of the same formula keeps ~10 tensors of (n, batch, M, K) alive for its backward;
+    this one works through ``CHUNK`` transitions at a time so that the pairs stay in cache: ~14x faster
+    at TQC's shapes on 2 CPU cores (benchmarks/update_bench.py; tests/test_sac.py checks the value and
+    the gradient against autograd's)."""
+
+    CHUNK = 128
+
+    @staticmethod
+    def forward(ctx: Any, quantiles: torch.Tensor, targets: torch.Tensor, kappa: float) -> torch.Tensor:
+        m = quantiles.shape[-1]
+        tau = (torch.arange(m, device=quantiles.device, dtype=quantiles.dtype) + 0.5) / m
+        tau_centred = (tau - 0.5)[:, None]
+        count = quantiles.numel() * targets.shape[-1]
+        loss = quantiles.new_zeros(())
+        grad_quantiles = torch.empty_like(quantiles)
+        for start in range(0, quantiles.shape[1], _QuantileHuber.CHUNK):
+            rows = slice(start, start + _QuantileHuber.CHUNK)
+            delta = targets[None, rows, None, :] - quantiles[:, rows, :, None]  # (n, rows, M, K)
+            clipped = delta.clamp(-kappa, kappa)
+            weight = delta.sign().mul_(tau_centred).add_(0.5)
+            huber = delta.sub_(clipped, alpha=0.5).mul_(clipped)  # in place: delta is not needed again
+            loss += torch.dot(weight.reshape(-1), huber.reshape(-1))
+            grad_quantiles[:, rows] = weight.mul_(clipped).sum(dim=-1)
+        ctx.save_for_backward(grad_quantiles.div_(-count))
+        return loss / count
+
+    @staticmethod
+    def backward(ctx: Any, grad_loss: torch.Tensor) -> tuple[torch.Tensor, None, None]:
+        (grad_quantiles,) = ctx.saved_tensors
+        return grad_loss * grad_quantiles, None, None
