@@ -12,6 +12,7 @@ against wall time and against epochs).
         -o docs/benchmarks/time-to-solve-push
     python benchmarks/time_to_solve.py SPEC --baseline fp32 --no-train      # analyse what is there
     python benchmarks/time_to_solve.py SPEC --baseline fp32 --extra fp32/s1=docs/results/x-progress.csv
+    python benchmarks/time_to_solve.py SPEC --baseline fp32 --variants tqc-bf16h-overlap --seeds 3 4
 
 The protocol (for a change of numerics or data): the same seeds for baseline and variant; the
 variant's median epoch to 0.9 is not later than the baseline's by more than 1 epoch (a seed that never
@@ -53,13 +54,23 @@ def time_sb3_epoch(env_id: str, seed: int) -> float:
 
 
 def run_sweep(
-    spec_path: Path, clocks: dict[str, float], clock_env: str, save: Any, later: set[tuple[str, int]]
+    spec_path: Path,
+    clocks: dict[str, float],
+    clock_env: str,
+    save: Any,
+    later: set[tuple[str, int]],
+    variants: set[str] | None = None,
+    seeds: set[int] | None = None,
 ) -> None:
-    """Every unfinished run of the spec, one at a time, each after a fresh SB3 epoch timing; the runs
-    in ``later`` (variant, seed) last: finished runs from elsewhere (--extra) already stand in for them."""
+    """Every unfinished run of the spec (of ``variants`` and ``seeds`` if given), one at a time, each
+    after a fresh SB3 epoch timing; the runs in ``later`` (variant, seed) last: finished runs from
+    elsewhere (--extra) already stand in for them."""
     spec = sweep.load(spec_path, log=lambda line: print(line, flush=True))
+    unknown = (variants or set()) - {r.variant for r in spec.runs}
+    if unknown:
+        raise SystemExit(f"time_to_solve: no variant {', '.join(sorted(unknown))} in {spec_path}")
     for run in sorted(spec.runs, key=lambda r: (r.variant, r.seed) in later):
-        if run.finished():
+        if run.finished() or (variants and run.variant not in variants) or (seeds and run.seed not in seeds):
             continue
         start = time.perf_counter()
         clocks[run.name] = time_sb3_epoch(clock_env, run.seed)
@@ -191,6 +202,8 @@ def main() -> int:
         help="finished runs made elsewhere (a run directory or its progress.csv); the spec's runs for them go last",
     )  # fmt: skip
     parser.add_argument("--clock-env", default="FetchPush-v4", help="env of the SB3 reference epoch")
+    parser.add_argument("--variants", nargs="+", help="train only these variants (the analysis covers every run)")
+    parser.add_argument("--seeds", nargs="+", type=int, help="train only these seeds (in the spec's order)")
     parser.add_argument("-o", "--out", type=Path, default=Path("runs/time-to-solve"), help="OUT.json, OUT.png")
     args = parser.parse_args()
     clocks_file = args.out.with_suffix(".clocks.json")
@@ -206,7 +219,10 @@ def main() -> int:
         variant, _, seed = name.rpartition("/s")
         extras[(variant, int(seed))] = Path(path) / "progress.csv" if Path(path).is_dir() else Path(path)
     if not args.no_train:
-        run_sweep(args.spec, clocks, args.clock_env, save, set(extras))
+        run_sweep(
+            args.spec, clocks, args.clock_env, save, set(extras),
+            set(args.variants) if args.variants else None, set(args.seeds) if args.seeds else None,
+        )  # fmt: skip
     spec = sweep.load(args.spec, log=lambda line: None)
     runs: dict[str, dict[int, list[dict[str, float]]]] = {}
     run_clocks: dict[str, dict[int, float]] = {}

@@ -1,0 +1,80 @@
+"""The time-to-solve protocol's verdict (benchmarks/time_to_solve.py's ``analyse``) on made-up curves."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import pytest
+
+_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "time_to_solve.py"
+_SPEC = importlib.util.spec_from_file_location("time_to_solve", _PATH)
+assert _SPEC is not None and _SPEC.loader is not None
+time_to_solve = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(time_to_solve)
+
+
+def rows(curve, epoch_s=10.0):
+    return [{"epoch": i + 1, "wall_s": (i + 1) * epoch_s, "test/success_rate": s} for i, s in enumerate(curve)]
+
+
+def solved_at(epoch, budget=10):
+    """A curve at 0.2 until ``epoch``, where it reaches 0.95 and stops (runs stop at 0.9)."""
+    return [0.2] * (epoch - 1) + [0.95] if epoch <= budget else [0.2] * budget
+
+
+def analyse(base_epochs, variant_epochs, budget=10, clocks=None):
+    runs = {
+        "base": {seed: rows(solved_at(e, budget)) for seed, e in enumerate(base_epochs, 1)},
+        "fast": {seed: rows(solved_at(e, budget), epoch_s=5.0) for seed, e in enumerate(variant_epochs, 1)},
+    }
+    return time_to_solve.analyse(runs, clocks or {}, "base", budget)
+
+
+def test_first_reaching_gives_the_epoch_and_wall_of_the_first_hit():
+    assert time_to_solve.first_reaching(rows([0.1, 0.5, 0.9, 0.95]), 0.9) == (3, 30.0)
+    assert time_to_solve.first_reaching(rows([0.1, 0.4]), 0.5) is None
+
+
+def test_a_variant_as_early_on_five_seeds_may_become_the_default():
+    out = analyse([6, 7, 8, 9, 10], [7, 7, 8, 8, 9])
+    fast = out["variants"]["fast"]
+    assert fast["median_epoch_0.9"] == 8 and out["variants"]["base"]["median_epoch_0.9"] == 8
+    assert fast["median_wall_0.9_s"] == 40.0  # 8 epochs x 5 s
+    assert fast["paired"]["differences"][1]["epoch_0.9"] == 1  # seed 1: 7 against 6
+    assert fast["protocol"]["may_become_default"]
+
+
+@pytest.mark.parametrize(
+    "variant, failed_check",
+    [
+        ([8, 9, 10, 10, 10], "median epoch to 0.9 at most 1 later"),  # median 10 against 8
+        ([6, 7, 8, 9, 11], "no more seeds failing 0.9"),  # seed 5 never gets there (budget 10)
+    ],
+)
+def test_later_or_failing_variants_may_not(variant, failed_check):
+    protocol = analyse([6, 7, 8, 9, 10], variant)["variants"]["fast"]["protocol"]
+    assert not protocol["checks"][failed_check] and not protocol["may_become_default"]
+    assert protocol["checks"]["5 paired seeds"]
+
+
+def test_failures_count_as_later_than_the_budget_and_four_pairs_are_not_enough():
+    out = analyse([6, 7, 8, 11], [6, 7, 8, 11])  # a baseline seed that fails too: still no more failures
+    fast = out["variants"]["fast"]
+    assert fast["failed_0.9"] == 1 and fast["median_epoch_0.9_with_failures"] == 7.5  # (7 + 8) / 2
+    assert fast["median_epoch_0.9"] == 7  # of the seeds that got there
+    checks = fast["protocol"]["checks"]
+    assert not checks["5 paired seeds"] and not fast["protocol"]["may_become_default"]
+
+
+def test_mean_success_is_compared_over_the_epochs_both_runs_of_a_pair_have():
+    runs = {
+        "base": {s: rows([0.0, 0.5, 0.95]) for s in range(1, 6)},
+        # lower in 4 of 5 pairs over their common 3 epochs, though its later epochs are all high
+        "fast": {s: rows([0.0, 0.4 if s < 5 else 0.6, 0.95, 0.99]) for s in range(1, 6)},
+    }
+    out = time_to_solve.analyse(runs, {"fast": {1: 20.0}}, "base", 30)
+    fast = out["variants"]["fast"]
+    assert fast["paired"]["pairs_with_lower_mean"] == 4
+    assert not fast["protocol"]["checks"]["mean success lower in at most 3 of 5 pairs"]
+    assert fast["seeds"][1]["sb3_epochs_0.9"] == pytest.approx(30.0 / 20.0)  # wall at epoch 3 over the clock
