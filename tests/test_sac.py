@@ -289,10 +289,20 @@ def test_soft_bc_acts_on_the_deterministic_action_filtered_by_the_actors_value(a
     demo = b.is_demo
     with torch.no_grad():
         pi = twin.actor(b.inputs[demo])  # max_action tanh(mean)
-        value = twin.value
+
+        def value(x, a, reduce="right"):  # by hand: SAC the min of the critics, TQC the mean of all quantiles
+            q = twin.critic(x, a)
+            if reduce == "q1":  # TD3's filter
+                return q[0].reshape(16, -1).mean(-1)
+            if algo == "tqc":
+                return q.mean(dim=(0, 2)) if reduce == "right" else q.mean(dim=2).min(dim=0).values
+            return q.min(dim=0).values
+
         passes = value(b.inputs[demo], b.action[demo]) > value(b.inputs[demo], pi)
-        q1 = lambda x, a: twin.critic(x, a)[0].reshape(16, -1).mean(-1)  # noqa: E731 (TD3's filter)
-        assert not torch.equal(passes, q1(b.inputs[demo], b.action[demo]) > q1(b.inputs[demo], pi))
+        for wrong in ("q1", "min of quantile means") if algo == "tqc" else ("q1",):
+            assert not torch.equal(
+                passes, value(b.inputs[demo], b.action[demo], wrong) > value(b.inputs[demo], pi, wrong)
+            )
         per_row = (pi - b.action[demo]).square().sum(-1)
         a, logp = sampled(twin.actor, b.inputs, noise)
         rl = (alpha * logp - value(b.inputs, a)).mean().item()
@@ -380,3 +390,65 @@ def test_learners_refuse_a_config_with_auto_fields(algo):
     unresolved = make_config({"algo": algo}).agent  # n_critics etc. still auto
     with pytest.raises(ValueError, match="needs a resolved config"):
         make_learner(SPEC, unresolved, torch.device("cpu"), seed=0)
+
+
+# ------------------------------------------------------------------------ settings that reach the learner
+def test_soft_targets_move_by_polyak_after_each_cycle_or_each_actor_step():
+    ln = make("sac")  # target_update cycle, polyak 0.95
+    b = batch(seed=11)
+    ln.update(b)
+    online = [p.detach().clone() for p in ln.critic.parameters()]
+    target = [p.detach().clone() for p in ln.critic_target.parameters()]
+    assert any(not torch.equal(o, t) for o, t in zip(online, target))  # one critic step apart
+    ln.update_targets()
+    for p, o, t in zip(ln.critic_target.parameters(), online, target):
+        torch.testing.assert_close(p, 0.95 * t + 0.05 * o)
+    # actor_step: every actor step moves them by polyak (0.995 unless set); cycle: update() leaves them
+    assert make("sac", target_update="actor_step").config.polyak == 0.995
+    for mode, polyak, moves in (("actor_step", 0.8, 0.2), ("cycle", 0.8, 0.0)):
+        ln = make("sac", target_update=mode, polyak=polyak)
+        move_critic_targets(ln, b)  # targets far from the online critics, so a move shows
+        target = [p.detach().clone() for p in ln.critic_target.parameters()]
+        ln.update(b)
+        for p, o, t in zip(ln.critic_target.parameters(), ln.critic.parameters(), target):
+            torch.testing.assert_close(p, (1 - moves) * t + moves * o.detach(), msg=mode)
+
+
+# A spec whose action dimension is neither its goal dimension nor a multiple of max_action's.
+SPEC3 = EnvSpec("Toy3-v0", obs_dim=3, goal_dim=2, action_dim=3, max_action=2.0, horizon=10)
+
+
+def test_temperature_starts_at_init_ent_coef_and_aims_at_minus_the_action_dimensions():
+    cfg = resolve(make_config({"algo": "sac", "hidden_size": 16, "init_ent_coef": 0.3}), 10)
+    ln = make_learner(SPEC3, cfg.agent, torch.device("cpu"), seed=0)
+    assert ln.alpha.item() == pytest.approx(0.3)
+    assert ln.target_entropy == -3.0  # -|A|: not -goal_dim, not scaled by max_action
+    cfg = resolve(make_config({"algo": "tqc", "hidden_size": 16, "target_entropy": -1.5}), 10)
+    assert make_learner(SPEC3, cfg.agent, torch.device("cpu"), seed=0).target_entropy == -1.5
+
+
+def test_soft_actor_loss_adds_the_action_l2_penalty_on_the_scaled_action_when_set():
+    ln = make("sac", action_l2=0.5)
+    actor0 = copy.deepcopy(ln.actor)
+    b = batch(seed=12)
+    _, noise = draws(ln, (64, 2), (64, 2))
+    alpha = ln.alpha
+    metrics = ln.update(b)
+    with torch.no_grad():
+        a, logp = sampled(actor0, b.inputs, noise)
+        rl = (alpha * logp - ln.critic(b.inputs, a).min(dim=0).values).mean().item()
+        penalty = (a / SPEC.max_action).square().mean().item()
+        unscaled = a.square().mean().item()
+    assert abs(unscaled - penalty) > 1e-3
+    assert metrics["loss/actor"].item() == pytest.approx(rl + 0.5 * penalty, rel=1e-5)
+
+
+def test_gaussian_actor_clamps_log_std_to_sb3s_range():
+    ln = make("sac")
+    x = torch.randn(4, 5)
+    with torch.no_grad():
+        for bias, expected in ((100.0, 2.0), (-100.0, -20.0)):
+            ln.actor.net[-1].bias[2:] = bias  # the log std half of the last layer
+            ln.actor.net[-1].weight[2:] = 0.0
+            _, log_std = ln.actor.distribution(x)
+            assert torch.equal(log_std, torch.full_like(log_std, expected))

@@ -133,7 +133,10 @@ class AgentConfig:
     )
     hidden_size: int = _f(256, "units per hidden layer of actor and critic", range=POSITIVE, baselines="hidden")
     hidden_layers: int = _f(3, "hidden layers of actor and critic (ReLU)", range=POSITIVE, baselines="layers")
-    actor_lr: float = _f(1e-3, "Adam learning rate of the actor", range=POSITIVE, baselines="pi_lr")
+    actor_lr: float = _f(
+        1e-3, "Adam learning rate of the actor (the paper's, for every algo; SB3's SAC default: 3e-4)", range=POSITIVE,
+        baselines="pi_lr",
+    )  # fmt: skip
     critic_lr: float = _f(1e-3, "Adam learning rate of the critic(s)", range=POSITIVE, baselines="Q_lr")
     gamma: float = _f(None, "discount", auto="1 - 1/T, T the episode length: 0.98 on Fetch", range=UNIT_OPEN)
     polyak: float = _f(
@@ -180,10 +183,13 @@ class AgentConfig:
         "sac, tqc: a fixed entropy temperature alpha; default: learned towards target_entropy",
         range=NON_NEGATIVE,
     )
-    init_ent_coef: float = _f(1.0, "sac, tqc: the learned temperature's start (as SB3)", range=POSITIVE)
-    target_entropy: float | None = _f(
-        None, "sac, tqc: the entropy the learned temperature aims for; default: -(action dimensions), as SAC"
+    init_ent_coef: float = _f(
+        1.0, "sac, tqc: the learned temperature's start (as SB3); it learns with Adam at actor_lr", range=POSITIVE
     )
+    target_entropy: float | None = _f(
+        None, "sac, tqc: the entropy the learned temperature aims for; default: -(action dimensions), as SAC "
+        "(-4 on Fetch)",
+    )  # fmt: skip
     n_quantiles: int = _f(25, "tqc: quantiles per critic (sb3-contrib: 25)", range=POSITIVE)
     drop_quantiles: int = _f(
         2, "tqc: top quantiles per critic dropped from the pooled target (sb3-contrib: 2)", range=NON_NEGATIVE

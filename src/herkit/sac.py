@@ -13,9 +13,14 @@ Where herkit differs from SB3's SAC and sb3-contrib's TQC, on purpose:
 - targets move by herkit's recipe (Polyak 0.95 once per cycle; ``--target-update actor_step`` for
   SB3's every step, with 0.995); like SB3, the targets are not clipped by default (the soft value
   adds an entropy bonus of either sign to the return), ``--clip-return`` clips them (TQC's atoms too);
-- SAC's critic loss is the mean over critics (SB3: half their sum; Adam does not care about the scale);
-- one update does the critic step, then the actor step, then the temperature step with the actor
-  step's log-probabilities (SB3 steps the temperature first);
+- the recipe's sizes and rates for every learner: 3 x 256 nets, Adam at 1e-3 for the actor, the
+  critics and the temperature (``actor_lr``), batch 256 per worker, 40 updates per 2 episodes per
+  worker, no uniform-random warm-up (SB3's SAC: 2 x 256, 3e-4 for everything, one update per env step
+  after 100 random steps; rl-zoo's Fetch TQC: 3 x 512, batch 2048, gamma 0.95, tau 0.05);
+- SAC's critic loss is the mean over the critics: SB3's half of their sum at the default 2 critics
+  (with ``--n-critics 1`` SB3's would be half of it); as in SB3, the update uses the temperature of its
+  start in the target and the actor loss, and the temperature's step uses the log-probabilities of the
+  actor before its step;
 - the BC loss (with demos) acts on the deterministic action max_action * tanh(mean), and the Q-filter
   compares the value the actor maximises (SAC: the min of the critics; TQC: the mean of all quantiles)
   at the demo action and at that deterministic action.
