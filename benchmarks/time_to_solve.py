@@ -12,7 +12,7 @@ against wall time and against epochs).
         -o docs/benchmarks/time-to-solve-push
     python benchmarks/time_to_solve.py SPEC --baseline fp32 --no-train      # analyse what is there
     python benchmarks/time_to_solve.py SPEC --baseline fp32 --extra fp32/s1=docs/results/x-progress.csv
-    python benchmarks/time_to_solve.py SPEC --baseline fp32 --variants tqc-bf16h-overlap --seeds 3 4
+    python benchmarks/time_to_solve.py SPEC --baseline fp32 --variants tqc-bf16h --seeds 3 4
 
 The protocol (for a change of numerics or data): the same seeds for baseline and variant; the
 variant's median epoch to 0.9 is not later than the baseline's by more than 1 epoch (a seed that never
