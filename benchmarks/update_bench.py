@@ -46,17 +46,6 @@ def random_batch(batch: int, device: torch.device, demo_rows: int = 0) -> Tensor
     )
 
 
-def autograd_quantile_huber_loss(quantiles: torch.Tensor, targets: torch.Tensor, kappa: float = 1.0) -> torch.Tensor:
-    """TQC's loss as a chain of autograd ops (what ``losses.quantile_huber_loss`` fuses)."""
-    m = quantiles.shape[-1]
-    delta = targets[None, :, None, :] - quantiles[..., None]
-    abs_delta = delta.abs()
-    huber = torch.where(abs_delta <= kappa, 0.5 * delta.square(), kappa * (abs_delta - 0.5 * kappa))
-    tau = (torch.arange(m, device=quantiles.device, dtype=quantiles.dtype) + 0.5) / m
-    weight = (tau[None, None, :, None] - (delta.detach() < 0).to(quantiles.dtype)).abs()
-    return (weight * huber).mean()
-
-
 FUSED_QUANTILE_HUBER_LOSS = losses.quantile_huber_loss
 
 
@@ -66,7 +55,7 @@ def time_updates(learner: Learns, batch: TensorBatch, n: int, device: torch.devi
             torch.cuda.synchronize()
 
     losses.quantile_huber_loss = (  # type: ignore[assignment]
-        autograd_quantile_huber_loss if algo == "tqc-autograd" else FUSED_QUANTILE_HUBER_LOSS
+        losses.quantile_huber_loss_autograd if algo == "tqc-autograd" else FUSED_QUANTILE_HUBER_LOSS
     )
     sync()
     start = time.perf_counter()

@@ -109,15 +109,6 @@ def test_quantile_huber_loss_by_hand():
     torch.testing.assert_close(q.grad, torch.tensor([[[-0.375 / 4, -0.625 / 4]]]))
 
 
-def _autograd_quantile_huber(quantiles, targets, kappa):
-    """The loss as autograd ops, straight from its formula (the fused version must match it)."""
-    m = quantiles.shape[-1]
-    delta = targets[None, :, None, :] - quantiles[..., None]
-    huber = torch.where(delta.abs() <= kappa, 0.5 * delta.square(), kappa * (delta.abs() - 0.5 * kappa))
-    tau = (torch.arange(m, dtype=quantiles.dtype) + 0.5) / m
-    return ((tau[None, None, :, None] - (delta.detach() < 0).to(quantiles.dtype)).abs() * huber).mean()
-
-
 @pytest.mark.parametrize("kappa, chunk", [(1.0, 128), (0.3, 128), (1.0, 5)])
 def test_fused_quantile_huber_loss_matches_autograd_in_value_and_gradient(kappa, chunk, monkeypatch):
     monkeypatch.setattr(losses._QuantileHuber, "CHUNK", chunk)  # 5: 17 transitions in chunks of 5, 5, 5, 2
@@ -127,7 +118,7 @@ def test_fused_quantile_huber_loss_matches_autograd_in_value_and_gradient(kappa,
     targets[0, 0] = q[0, 0, 0].item()  # a delta of exactly 0
     fused = losses.quantile_huber_loss(q, targets, kappa)
     (grad,) = torch.autograd.grad(fused, q)
-    reference = _autograd_quantile_huber(q, targets, kappa)
+    reference = losses.quantile_huber_loss_autograd(q, targets, kappa)
     (grad_reference,) = torch.autograd.grad(reference, q)
     torch.testing.assert_close(fused, reference)
     torch.testing.assert_close(grad, grad_reference)

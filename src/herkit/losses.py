@@ -136,6 +136,18 @@ def quantile_huber_loss(quantiles: torch.Tensor, targets: torch.Tensor, kappa: f
     return cast(torch.Tensor, _QuantileHuber.apply(quantiles, targets.detach(), kappa))
 
 
+def quantile_huber_loss_autograd(quantiles: torch.Tensor, targets: torch.Tensor, kappa: float = 1.0) -> torch.Tensor:
+    """The same loss as a plain chain of autograd ops, straight from its formula: the reference the
+    fused version is tested against, and its alternative in benchmarks/update_bench.py."""
+    m = quantiles.shape[-1]
+    delta = targets[None, :, None, :] - quantiles[..., None]
+    abs_delta = delta.abs()
+    huber = torch.where(abs_delta <= kappa, 0.5 * delta.square(), kappa * (abs_delta - 0.5 * kappa))
+    tau = (torch.arange(m, dtype=quantiles.dtype, device=quantiles.device) + 0.5) / m
+    weight = (tau[None, None, :, None] - (delta.detach() < 0).to(quantiles.dtype)).abs()
+    return (weight * huber).mean()
+
+
 class _QuantileHuber(torch.autograd.Function):
     """The quantile Huber loss with its gradient computed in the same pass.
 
