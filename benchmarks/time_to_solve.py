@@ -41,10 +41,18 @@ THRESHOLDS = (0.5, 0.9)
 
 def first_reaching(rows: list[dict[str, float]], level: float) -> tuple[int, float] | None:
     """(epoch, wall seconds) of the first epoch whose test success is >= level."""
-    for row in rows:
-        if row["test/success_rate"] >= level:
-            return int(row["epoch"]), float(row["wall_s"])
-    return None
+    row = first_row_reaching(rows, level)
+    return (int(row["epoch"]), float(row["wall_s"])) if row else None
+
+
+def first_row_reaching(rows: list[dict[str, float]], level: float) -> dict[str, float] | None:
+    """The progress row of the first epoch whose test success is >= level."""
+    return next((row for row in rows if row["test/success_rate"] >= level), None)
+
+
+def env_steps_per_epoch(rows: list[dict[str, float]]) -> float | None:
+    """Env steps in the first epoch (all workers'), None where progress.csv lacks the column."""
+    return float(rows[0]["env_steps"]) if rows and "env_steps" in rows[0] else None
 
 
 def time_sb3_epoch(env_id: str, seed: int) -> float:
@@ -91,18 +99,20 @@ def analyse(
         for seed, rows in sorted(seeds.items()):
             clock = clocks.get(variant, {}).get(seed)
             entry: dict[str, Any] = {"epochs_run": len(rows), "sb3_epoch_s": clock}
+            entry["env_steps_per_epoch"] = env_steps_per_epoch(rows)
             entry["mean_success"] = statistics.fmean(r["test/success_rate"] for r in rows) if rows else None
             entry["curve"] = [r["test/success_rate"] for r in rows]
             entry["wall"] = [r["wall_s"] for r in rows]
             for level in THRESHOLDS:
-                hit = first_reaching(rows, level)
-                entry[f"epoch_{level}"] = hit[0] if hit else None
-                entry[f"wall_{level}_s"] = hit[1] if hit else None
-                entry[f"sb3_epochs_{level}"] = hit[1] / clock if hit and clock else None
+                row = first_row_reaching(rows, level)
+                entry[f"epoch_{level}"] = int(row["epoch"]) if row else None
+                entry[f"wall_{level}_s"] = float(row["wall_s"]) if row else None
+                entry[f"env_steps_{level}"] = float(row["env_steps"]) if row and "env_steps" in row else None
+                entry[f"sb3_epochs_{level}"] = row["wall_s"] / clock if row and clock else None
             per_seed[seed] = entry
         summary: dict[str, Any] = {"seeds": per_seed}
         for level in THRESHOLDS:
-            for key in (f"epoch_{level}", f"wall_{level}_s", f"sb3_epochs_{level}"):
+            for key in (f"epoch_{level}", f"wall_{level}_s", f"env_steps_{level}", f"sb3_epochs_{level}"):
                 values = [e[key] for e in per_seed.values() if e[key] is not None]
                 summary[f"median_{key}"] = statistics.median(values) if values else None
                 summary[f"range_{key}"] = [min(values), max(values)] if values else None
@@ -134,31 +144,43 @@ def analyse(
         }
         summary["paired"] = {"seeds": pairs, "differences": diffs, "pairs_with_lower_mean": lower}
         summary["protocol"] = {"checks": checks, "may_become_default": all(checks.values())}
+        sizes = {e["env_steps_per_epoch"] for e in (*summary["seeds"].values(), *base["seeds"].values())}
+        if len(sizes - {None}) > 1:  # e.g. another worker count: an epoch is not the same unit of data
+            summary["protocol"]["note"] = (
+                "epochs of different sizes (env steps per epoch: "
+                + ", ".join(f"{x:,.0f}" for x in sorted(sizes - {None}))
+                + "): the epoch checks compare unlike units; compare env steps and SB3 epochs to 0.9"
+            )
     return out
 
 
 def table(result: dict[str, Any]) -> str:
     lines = [
-        "| variant | seed | epoch 0.5 | epoch 0.9 | wall 0.9 (min) | SB3 epochs to 0.9 | SB3 epoch (s) "
-        "| mean success |",
-        "|---|---|---|---|---|---|---|---|",
+        "| variant | seed | epoch 0.5 | epoch 0.9 | env steps to 0.9 | wall 0.9 (min) | SB3 epochs to 0.9 "
+        "| SB3 epoch (s) | mean success |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
 
     def fmt(x: Any, spec: str = "") -> str:
         return "-" if x is None else format(x, spec)
 
+    def steps(x: Any) -> str:
+        return "-" if x is None else f"{x / 1000:.0f}k"
+
     for variant, summary in result["variants"].items():
         for seed, e in summary["seeds"].items():
             wall = e["wall_0.9_s"] / 60 if e["wall_0.9_s"] is not None else None
             lines.append(
-                f"| {variant} | {seed} | {fmt(e['epoch_0.5'])} | {fmt(e['epoch_0.9'])} | {fmt(wall, '.1f')} | "
+                f"| {variant} | {seed} | {fmt(e['epoch_0.5'])} | {fmt(e['epoch_0.9'])} | "
+                f"{steps(e.get('env_steps_0.9'))} | {fmt(wall, '.1f')} | "
                 f"{fmt(e['sb3_epochs_0.9'], '.1f')} | {fmt(e['sb3_epoch_s'], '.1f')} | "
                 f"{fmt(e['mean_success'], '.3f')} |"
             )
         med_wall = summary["median_wall_0.9_s"]
         lines.append(
             f"| **{variant}** | median | {fmt(summary['median_epoch_0.5'])} | {fmt(summary['median_epoch_0.9'])} "
-            f"({summary['failed_0.9']} failed) | {fmt(med_wall / 60 if med_wall else None, '.1f')} | "
+            f"({summary['failed_0.9']} failed) | {steps(summary['median_env_steps_0.9'])} | "
+            f"{fmt(med_wall / 60 if med_wall else None, '.1f')} | "
             f"{fmt(summary['median_sb3_epochs_0.9'], '.1f')} | | |"
         )
     for variant, summary in result["variants"].items():
@@ -166,6 +188,8 @@ def table(result: dict[str, Any]) -> str:
             checks = ", ".join(f"{k}: {'yes' if v else 'NO'}" for k, v in summary["protocol"]["checks"].items())
             verdict = "may become the default" if summary["protocol"]["may_become_default"] else "stays opt-in"
             lines.append(f"\n{variant} vs {result['baseline']}: {checks} -> {verdict}")
+            if "note" in summary["protocol"]:
+                lines.append(f"({summary['protocol']['note']})")
     return "\n".join(lines)
 
 

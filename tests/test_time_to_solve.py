@@ -78,3 +78,22 @@ def test_mean_success_is_compared_over_the_epochs_both_runs_of_a_pair_have():
     assert fast["paired"]["pairs_with_lower_mean"] == 4
     assert not fast["protocol"]["checks"]["mean success lower in at most 3 of 5 pairs"]
     assert fast["seeds"][1]["sb3_epochs_0.9"] == pytest.approx(30.0 / 20.0)  # wall at epoch 3 over the clock
+
+
+def test_env_steps_to_solve_and_a_note_where_epochs_differ_in_size():
+    def with_steps(curve, per_epoch):
+        return [{**r, "env_steps": r["epoch"] * per_epoch} for r in rows(curve)]
+
+    runs = {
+        "base": {s: with_steps(solved_at(8, 30), 20_000) for s in range(1, 6)},  # 4 workers: 20k steps an epoch
+        "w1": {s: with_steps(solved_at(12, 30), 5_000) for s in range(1, 6)},  # 1 worker: 5k
+        "same": {s: with_steps(solved_at(8, 30), 20_000) for s in range(1, 6)},
+    }
+    out = time_to_solve.analyse(runs, {}, "base", 30)
+    w1, base = out["variants"]["w1"], out["variants"]["base"]
+    assert w1["seeds"][1]["env_steps_0.9"] == 60_000 and base["seeds"][1]["env_steps_0.9"] == 160_000
+    assert w1["median_env_steps_0.9"] == 60_000
+    assert not w1["protocol"]["checks"]["median epoch to 0.9 at most 1 later"]  # the protocol as written
+    assert "5,000, 20,000" in w1["protocol"]["note"] and "note" not in out["variants"]["same"]["protocol"]
+    text = time_to_solve.table(out)
+    assert "| w1 | 1 | 12 | 12 | 60k |" in text and "compare env steps" in text
