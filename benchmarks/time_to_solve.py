@@ -90,15 +90,21 @@ def run_sweep(
 
 
 def analyse(
-    runs: dict[str, dict[int, list[dict[str, float]]]], clocks: dict[str, dict[int, float]], baseline: str, budget: int
+    runs: dict[str, dict[int, list[dict[str, float]]]],
+    clocks: dict[str, dict[int, float]],
+    baseline: str,
+    budget: int,
+    unfinished: frozenset[tuple[str, int]] = frozenset(),
 ) -> dict[str, Any]:
-    """Per-variant summaries, paired differences and the protocol's verdict."""
+    """Per-variant summaries, paired differences and the protocol's verdict. Runs in ``unfinished``
+    (variant, seed) are still going or were cut short: shown, but not counted as failing to get there."""
     out: dict[str, Any] = {"variants": {}, "baseline": baseline, "budget_epochs": budget}
     for variant, seeds in runs.items():
         per_seed = {}
         for seed, rows in sorted(seeds.items()):
             clock = clocks.get(variant, {}).get(seed)
             entry: dict[str, Any] = {"epochs_run": len(rows), "sb3_epoch_s": clock}
+            entry["finished"] = (variant, seed) not in unfinished
             entry["env_steps_per_epoch"] = env_steps_per_epoch(rows)
             entry["mean_success"] = statistics.fmean(r["test/success_rate"] for r in rows) if rows else None
             entry["curve"] = [r["test/success_rate"] for r in rows]
@@ -116,16 +122,22 @@ def analyse(
                 values = [e[key] for e in per_seed.values() if e[key] is not None]
                 summary[f"median_{key}"] = statistics.median(values) if values else None
                 summary[f"range_{key}"] = [min(values), max(values)] if values else None
-            summary[f"failed_{level}"] = sum(e[f"epoch_{level}"] is None for e in per_seed.values())
+            summary[f"failed_{level}"] = sum(e[f"epoch_{level}"] is None and e["finished"] for e in per_seed.values())
+        summary["unfinished"] = sorted(seed for seed, e in per_seed.items() if not e["finished"])
         # Median epoch to 0.9 with failures as later than the budget (what the protocol compares).
-        ranked = [e["epoch_0.9"] if e["epoch_0.9"] is not None else budget + 1 for e in per_seed.values()]
+        ranked = [
+            e["epoch_0.9"] if e["epoch_0.9"] is not None else budget + 1
+            for e in per_seed.values()
+            if e["finished"] or e["epoch_0.9"] is not None
+        ]
         summary["median_epoch_0.9_with_failures"] = statistics.median(ranked) if ranked else None
         out["variants"][variant] = summary
     base = out["variants"].get(baseline)
     for variant, summary in out["variants"].items():
         if base is None or variant == baseline:
             continue
-        pairs = sorted(set(summary["seeds"]) & set(base["seeds"]))
+        finished = {seed for seed, e in summary["seeds"].items() if e["finished"]}
+        pairs = sorted(finished & {seed for seed, e in base["seeds"].items() if e["finished"]})
         diffs, lower = {}, 0
         for seed in pairs:
             a, b = summary["seeds"][seed], base["seeds"][seed]
@@ -170,8 +182,9 @@ def table(result: dict[str, Any]) -> str:
     for variant, summary in result["variants"].items():
         for seed, e in summary["seeds"].items():
             wall = e["wall_0.9_s"] / 60 if e["wall_0.9_s"] is not None else None
+            running = "" if e.get("finished", True) else f" (unfinished, {e['epochs_run']} epochs)"
             lines.append(
-                f"| {variant} | {seed} | {fmt(e['epoch_0.5'])} | {fmt(e['epoch_0.9'])} | "
+                f"| {variant} | {seed}{running} | {fmt(e['epoch_0.5'])} | {fmt(e['epoch_0.9'])} | "
                 f"{steps(e.get('env_steps_0.9'))} | {fmt(wall, '.1f')} | "
                 f"{fmt(e['sb3_epochs_0.9'], '.1f')} | {fmt(e['sb3_epoch_s'], '.1f')} | "
                 f"{fmt(e['mean_success'], '.3f')} |"
@@ -251,14 +264,17 @@ def main() -> int:
     runs: dict[str, dict[int, list[dict[str, float]]]] = {}
     run_clocks: dict[str, dict[int, float]] = {}
     budget = max(r.target for r in spec.runs)
+    unfinished = set()
     for run in spec.runs:
         if (run.out / "progress.csv").exists():
             runs.setdefault(run.variant, {})[run.seed] = read_progress(run.out / "progress.csv")
+            if not run.finished():
+                unfinished.add((run.variant, run.seed))
             if run.name in clocks:
                 run_clocks.setdefault(run.variant, {})[run.seed] = clocks[run.name]
     for (variant, seed), path in extras.items():  # the sweep's own finished run wins
         runs.setdefault(variant, {}).setdefault(seed, read_progress(path))
-    result = analyse(runs, run_clocks, args.baseline, budget)
+    result = analyse(runs, run_clocks, args.baseline, budget, frozenset(unfinished))
     result["spec"], result["clocks_s"] = str(args.spec), clocks
     text = table(result)
     print(text)

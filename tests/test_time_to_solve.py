@@ -97,3 +97,18 @@ def test_env_steps_to_solve_and_a_note_where_epochs_differ_in_size():
     assert "5,000, 20,000" in w1["protocol"]["note"] and "note" not in out["variants"]["same"]["protocol"]
     text = time_to_solve.table(out)
     assert "| w1 | 1 | 12 | 12 | 60k |" in text and "compare env steps" in text
+
+
+def test_an_unfinished_run_is_shown_but_neither_fails_nor_pairs():
+    runs = {
+        "base": {s: rows(solved_at(8, 30)) for s in range(1, 6)},
+        "fast": {**{s: rows(solved_at(8, 30)) for s in range(1, 5)}, 5: rows([0.1, 0.2])},  # seed 5 still running
+    }
+    out = time_to_solve.analyse(runs, {}, "base", 30, unfinished=frozenset({("fast", 5)}))
+    fast = out["variants"]["fast"]
+    assert fast["failed_0.9"] == 0 and fast["unfinished"] == [5]
+    assert fast["paired"]["seeds"] == [1, 2, 3, 4] and not fast["protocol"]["checks"]["5 paired seeds"]
+    assert fast["median_epoch_0.9_with_failures"] == 8  # seed 5 is not counted as a failure (budget + 1)
+    assert "| fast | 5 (unfinished, 2 epochs) |" in time_to_solve.table(out)
+    counted = time_to_solve.analyse(runs, {}, "base", 30)["variants"]["fast"]  # as a finished run: it failed
+    assert counted["failed_0.9"] == 1 and counted["paired"]["seeds"] == [1, 2, 3, 4, 5]
