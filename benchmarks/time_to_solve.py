@@ -147,9 +147,9 @@ def analyse(
                 key: a[key] - b[key] if a[key] is not None and b[key] is not None else None
                 for key in ("epoch_0.5", "epoch_0.9", "wall_0.9_s", "sb3_epochs_0.9")
             }
-        later = summary["median_epoch_0.9_with_failures"] - base["median_epoch_0.9_with_failures"]
-        checks = {
-            "median epoch to 0.9 at most 1 later": later <= 1,
+        mine, theirs = summary["median_epoch_0.9_with_failures"], base["median_epoch_0.9_with_failures"]
+        checks = {  # no median (every run unfinished): nothing shown yet, so no check passes
+            "median epoch to 0.9 at most 1 later": mine is not None and theirs is not None and mine - theirs <= 1,
             "no more seeds failing 0.9": summary["failed_0.9"] <= base["failed_0.9"],
             f"mean success lower in at most 3 of {len(pairs)} pairs": lower <= 3,
             "5 paired seeds": len(pairs) >= 5,

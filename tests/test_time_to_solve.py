@@ -110,5 +110,8 @@ def test_an_unfinished_run_is_shown_but_neither_fails_nor_pairs():
     assert fast["paired"]["seeds"] == [1, 2, 3, 4] and not fast["protocol"]["checks"]["5 paired seeds"]
     assert fast["median_epoch_0.9_with_failures"] == 8  # seed 5 is not counted as a failure (budget + 1)
     assert "| fast | 5 (unfinished, 2 epochs) |" in time_to_solve.table(out)
+    only_running = time_to_solve.analyse({**runs, "new": {1: rows([0.1])}}, {}, "base", 30, frozenset({("new", 1)}))
+    assert only_running["variants"]["new"]["median_epoch_0.9_with_failures"] is None
+    assert not only_running["variants"]["new"]["protocol"]["may_become_default"]
     counted = time_to_solve.analyse(runs, {}, "base", 30)["variants"]["fast"]  # as a finished run: it failed
     assert counted["failed_0.9"] == 1 and counted["paired"]["seeds"] == [1, 2, 3, 4, 5]
