@@ -9,6 +9,7 @@ import pytest
 
 from herkit import load_policy
 from herkit.cli import main
+from herkit.rundir import RunDir
 from tests.conftest import QUICK, assert_resumes_to, reference_and_interrupted, rows, run_herkit
 
 
@@ -237,3 +238,18 @@ def test_soft_learners_resume_exactly_with_their_temperature(tmp_path, algo):
     reference, resumed = rows(tmp_path / "ref"), rows(tmp_path / "run")
     assert resumed == reference and len(reference) == 2
     assert float(reference[-1]["ent/alpha"]) != 1.0  # the temperature learned, and resumed where it was
+
+
+@pytest.mark.integration
+def test_a_run_being_trained_refuses_a_second_trainer_and_its_files_stay(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert run_herkit("train", *QUICK, "--epochs", "1", "--out", str(run)).returncode == 0
+    before = {p.name: p.read_bytes() for p in (run / "checkpoints").glob("*.pt")}
+    fresh = tmp_path / "fresh"
+    with RunDir(run).lock(), RunDir(fresh).lock():  # as a training process holds them
+        code, err = error_of(capsys, "train", "--resume", str(run), "--epochs", "2")
+        assert code == 2 and f"{run} is being trained by pid" in err and "\n" not in err
+        code, err = error_of(capsys, "train", *QUICK, "--epochs", "1", "--out", str(fresh))
+        assert code == 2 and f"{fresh} is being trained by pid" in err
+    assert {p.name: p.read_bytes() for p in (run / "checkpoints").glob("*.pt")} == before
+    assert len(rows(run)) == 1 and not (fresh / "checkpoints").exists()

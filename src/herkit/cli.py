@@ -7,6 +7,7 @@ training faults exit 1; Ctrl-C exits 130 and SIGTERM 143, after a checkpoint.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -232,6 +233,12 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def _train(args: argparse.Namespace, world: Any) -> int:
+    """Train (or resume); the process that writes the run holds its directory's lock to the end."""
+    with contextlib.ExitStack() as held:
+        return _train_holding(args, world, held)
+
+
+def _train_holding(args: argparse.Namespace, world: Any, held: contextlib.ExitStack) -> int:
     from herkit import distributed
     from herkit.config import describe, load_file, make_config, resolve, resumable_fields
     from herkit.envs import probe
@@ -252,6 +259,8 @@ def _train(args: argparse.Namespace, world: Any) -> int:
         run_dir = Path(args.resume)
         if world.size == 1 and (n := processes_of(run_dir)) > 1:  # a --processes run: start its ranks again
             return distributed.launch(n, args.argv)
+        if world.main:  # before loading anything: a second resume of a run still training stops here
+            held.enter_context(RunDir(run_dir).lock())
         saved, state = load_resume_state(run_dir, world)
         config = make_config({**_flat(saved), **overrides}, quiet=True)
         trainer = Trainer(config, run_dir, resume_state=state, world=world)
@@ -275,6 +284,10 @@ def _train(args: argparse.Namespace, world: Any) -> int:
             out = [] if chosen else ["--out", str(run_dir)]
             return distributed.launch(config.train.processes, [*args.argv, *out])
         trainer = Trainer(config, run_dir, world=world)
+        if world.main:
+            held.enter_context(RunDir(run_dir).lock())
+            if RunDir(run_dir).has_checkpoint():  # another process started it since the check above
+                raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
     if world.main:
         trainer.write_run_files(args.argv)
     cfg = trainer.config

@@ -9,6 +9,8 @@
       tb/              TensorBoard event files
       demos/           --record-demos: the run's successful test episodes (a Minari dataset)
       checkpoints/     latest.pt (+ buffer-*.npz), best.pt, *.prev.pt, manifest.json; rankR/ for rank R > 0
+      .lock            held (flock) by the process training the run, so that no second one writes
+                       into it; the kernel drops it when that process ends, however it ends
 
 Every command that reads or writes a run's files takes the paths from here.
 """
@@ -16,19 +18,30 @@ Every command that reads or writes a run's files takes the paths from here.
 from __future__ import annotations
 
 import dataclasses
+import fcntl
 import json
+import os
+import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
 from herkit.checkpoint import CheckpointError
 from herkit.config import Config, describe
+from herkit.errors import UsageError
 from herkit.files import atomic_write_text
 from herkit.spec import EnvSpec
 
 CHECKPOINTS = "checkpoints"
+LOCK = ".lock"
+
+
+class RunInUse(UsageError):
+    """Another process is training into the run directory."""
 
 
 @dataclass(frozen=True)
@@ -61,6 +74,30 @@ class RunDir:
 
     def has_checkpoint(self) -> bool:
         return self.latest().exists()
+
+    @contextmanager
+    def lock(self) -> Iterator[None]:
+        """Hold the run's lock while training into it; RunInUse if another process holds it.
+
+        An advisory ``flock`` on ``.lock``: the kernel releases it when its holder exits (even on
+        SIGKILL), so there are no stale locks to clean up. The file names the holder for the message.
+        """
+        self.path.mkdir(parents=True, exist_ok=True)
+        path = self.path / LOCK
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = path.read_text().strip() or "another process"
+                raise RunInUse(
+                    f"{self.path} is being trained by {holder}; wait for it to end or stop it first"
+                ) from None
+            os.ftruncate(fd, 0)
+            os.write(fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode())
+            yield
+        finally:
+            os.close(fd)  # closing the descriptor releases the lock
 
     def write_metadata(self, config: Config, spec: EnvSpec, device: str, threads: int, argv: list[str]) -> None:
         """config.json (everything needed to know how the run was made) and config.toml."""
