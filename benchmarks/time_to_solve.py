@@ -39,12 +39,6 @@ from herkit.logger import read_progress  # noqa: E402
 THRESHOLDS = (0.5, 0.9)
 
 
-def first_reaching(rows: list[dict[str, float]], level: float) -> tuple[int, float] | None:
-    """(epoch, wall seconds) of the first epoch whose test success is >= level."""
-    row = first_row_reaching(rows, level)
-    return (int(row["epoch"]), float(row["wall_s"])) if row else None
-
-
 def first_row_reaching(rows: list[dict[str, float]], level: float) -> dict[str, float] | None:
     """The progress row of the first epoch whose test success is >= level."""
     return next((row for row in rows if row["test/success_rate"] >= level), None)

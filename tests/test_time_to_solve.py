@@ -32,8 +32,9 @@ def analyse(base_epochs, variant_epochs, budget=10, clocks=None):
 
 
 def test_first_reaching_gives_the_epoch_and_wall_of_the_first_hit():
-    assert time_to_solve.first_reaching(rows([0.1, 0.5, 0.9, 0.95]), 0.9) == (3, 30.0)
-    assert time_to_solve.first_reaching(rows([0.1, 0.4]), 0.5) is None
+    hit = time_to_solve.first_row_reaching(rows([0.1, 0.5, 0.9, 0.95]), 0.9)
+    assert hit is not None and (hit["epoch"], hit["wall_s"]) == (3, 30.0)
+    assert time_to_solve.first_row_reaching(rows([0.1, 0.4]), 0.5) is None
 
 
 def test_a_variant_as_early_on_five_seeds_may_become_the_default():

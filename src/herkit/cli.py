@@ -275,8 +275,7 @@ def _train_holding(args: argparse.Namespace, world: Any, held: contextlib.ExitSt
         # Rank 0 names the run (the default name has a time stamp); the others write under it too.
         chosen = config.train.run_dir
         run_dir = distributed.broadcast_object(Path(chosen) if chosen else default_run_dir(config))
-        if RunDir(run_dir).has_checkpoint():
-            raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
+        _refuse_existing_run(run_dir)
         if world.size == 1 and config.train.processes > 1:
             spec, _ = probe(config.env.env_id, config.env.env_kwargs)  # bad settings fail here, not in every rank
             resolve(config, spec.horizon)
@@ -286,8 +285,7 @@ def _train_holding(args: argparse.Namespace, world: Any, held: contextlib.ExitSt
         trainer = Trainer(config, run_dir, world=world)
         if world.main:
             held.enter_context(RunDir(run_dir).lock())
-            if RunDir(run_dir).has_checkpoint():  # another process started it since the check above
-                raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
+            _refuse_existing_run(run_dir)  # again: another process may have started it since
     if world.main:
         trainer.write_run_files(args.argv)
     cfg = trainer.config
@@ -318,6 +316,13 @@ def _train_holding(args: argparse.Namespace, world: Any, held: contextlib.ExitSt
             f"(epoch {best['epoch']}), {rows[-1]['wall_s']:.0f} s; run written to {run_dir}"
         )
     return 0
+
+
+def _refuse_existing_run(run_dir: Path) -> None:
+    from herkit.rundir import RunDir
+
+    if RunDir(run_dir).has_checkpoint():
+        raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
 
 
 def _flat(config: Any) -> dict[str, Any]:
