@@ -1,11 +1,13 @@
 """Time to solve: how long until a policy works, per variant and seed, measured side by side.
 
 Runs the runs of a sweep spec one at a time (skipping finished ones, resuming interrupted ones), and
-before each run times one SB3 TD3+HER paper epoch on FetchPush as the machine's clock of the moment
-(this machine's speed drifts 2-3x by the hour). Then, per variant: the epoch and the wall time at which
-test success first reached 0.5 and 0.9, in seconds and in SB3 epochs; the median and spread over
-seeds; how many seeds never got there; the paired per-seed differences against the baseline; and the
-protocol's verdict on whether the variant may become the default. Writes JSON and a figure (success
+before and after each run times one SB3 TD3+HER paper epoch on FetchPush as the machine's clock (this
+machine's speed drifts 2-3x by the hour, and by up to 1.5x within a 10-minute run: the mean of the two
+is the run's clock; runs timed only before it, as the first ones were, use that one). Then, per
+variant: the epoch and the wall time at which test success first reached 0.5 and 0.9, in seconds and
+in SB3 epochs; the median and spread over seeds; how many seeds never got there; the paired per-seed
+differences against the baseline; and the protocol's verdict on whether the variant may become the
+default. Writes JSON and a figure (success
 against wall time and against epochs).
 
     python benchmarks/time_to_solve.py experiments/time-to-solve-push.toml --baseline fp32 \\
@@ -27,7 +29,6 @@ import argparse
 import json
 import statistics
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -49,6 +50,14 @@ def env_steps_per_epoch(rows: list[dict[str, float]]) -> float | None:
     return float(rows[0]["env_steps"]) if rows and "env_steps" in rows[0] else None
 
 
+def clock_seconds(clock: float | dict[str, float] | None) -> float | None:
+    """The machine's SB3 epoch over a run: the mean of the timings before and after it where both
+    exist (the machine's speed drifts within a run), else the one timed before it."""
+    if clock is None or isinstance(clock, (int, float)):
+        return clock
+    return statistics.fmean(clock[k] for k in ("before", "after") if k in clock)
+
+
 def time_sb3_epoch(env_id: str, seed: int) -> float:
     from epoch_bench import time_sb3
 
@@ -57,7 +66,7 @@ def time_sb3_epoch(env_id: str, seed: int) -> float:
 
 def run_sweep(
     spec_path: Path,
-    clocks: dict[str, float],
+    clocks: dict[str, Any],
     clock_env: str,
     save: Any,
     later: set[tuple[str, int]],
@@ -65,8 +74,8 @@ def run_sweep(
     seeds: set[int] | None = None,
 ) -> None:
     """Every unfinished run of the spec (of ``variants`` and ``seeds`` if given), one at a time, each
-    after a fresh SB3 epoch timing; the runs in ``later`` (variant, seed) last: finished runs from
-    elsewhere (--extra) already stand in for them."""
+    between two SB3 epoch timings (before, and after it if it finished); the runs in ``later``
+    (variant, seed) last: finished runs from elsewhere (--extra) already stand in for them."""
     spec = sweep.load(spec_path, log=lambda line: print(line, flush=True))
     unknown = (variants or set()) - {r.variant for r in spec.runs}
     if unknown:
@@ -74,30 +83,36 @@ def run_sweep(
     for run in sorted(spec.runs, key=lambda r: (r.variant, r.seed) in later):
         if run.finished() or (variants and run.variant not in variants) or (seeds and run.seed not in seeds):
             continue
-        start = time.perf_counter()
-        clocks[run.name] = time_sb3_epoch(clock_env, run.seed)
+        clocks[run.name] = {"before": time_sb3_epoch(clock_env, run.seed)}
         save()
-        print(f"{run.name}: SB3 paper epoch {clocks[run.name]:.1f} s ({time.perf_counter() - start:.0f} s)", flush=True)
+        print(f"{run.name}: SB3 paper epoch before it {clocks[run.name]['before']:.1f} s", flush=True)
         single = sweep.Sweep([run], spec.out, 1, spec.spec_path, spec.log)
         if sweep.run(single):
             print(f"{run.name}: {run.state} {run.message}", flush=True)
+        if run.finished():
+            clocks[run.name]["after"] = time_sb3_epoch(clock_env, run.seed)
+            save()
+            print(f"{run.name}: SB3 paper epoch after it {clocks[run.name]['after']:.1f} s", flush=True)
 
 
 def analyse(
     runs: dict[str, dict[int, list[dict[str, float]]]],
-    clocks: dict[str, dict[int, float]],
+    clocks: dict[str, dict[int, Any]],
     baseline: str,
     budget: int,
     unfinished: frozenset[tuple[str, int]] = frozenset(),
 ) -> dict[str, Any]:
-    """Per-variant summaries, paired differences and the protocol's verdict. Runs in ``unfinished``
-    (variant, seed) are still going or were cut short: shown, but not counted as failing to get there."""
+    """Per-variant summaries, paired differences and the protocol's verdict. ``clocks``: each run's SB3
+    epoch (seconds, or {"before": s, "after": s}). Runs in ``unfinished`` (variant, seed) are still
+    going or were cut short: shown, but not counted as failing to get there."""
     out: dict[str, Any] = {"variants": {}, "baseline": baseline, "budget_epochs": budget}
     for variant, seeds in runs.items():
         per_seed = {}
         for seed, rows in sorted(seeds.items()):
-            clock = clocks.get(variant, {}).get(seed)
+            timed = clocks.get(variant, {}).get(seed)
+            clock = clock_seconds(timed)
             entry: dict[str, Any] = {"epochs_run": len(rows), "sb3_epoch_s": clock}
+            entry["sb3_epoch_timed_s"] = timed if isinstance(timed, dict) else {"before": timed}
             entry["finished"] = (variant, seed) not in unfinished
             entry["env_steps_per_epoch"] = env_steps_per_epoch(rows)
             entry["mean_success"] = statistics.fmean(r["test/success_rate"] for r in rows) if rows else None
@@ -163,7 +178,7 @@ def analyse(
 def table(result: dict[str, Any]) -> str:
     lines = [
         "| variant | seed | epoch 0.5 | epoch 0.9 | env steps to 0.9 | wall 0.9 (min) | SB3 epochs to 0.9 "
-        "| SB3 epoch (s) | mean success |",
+        "| SB3 epoch (s): mean (before / after) | mean success |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
 
@@ -177,10 +192,14 @@ def table(result: dict[str, Any]) -> str:
         for seed, e in summary["seeds"].items():
             wall = e["wall_0.9_s"] / 60 if e["wall_0.9_s"] is not None else None
             running = "" if e.get("finished", True) else f" (unfinished, {e['epochs_run']} epochs)"
+            timed = e.get("sb3_epoch_timed_s") or {}
+            clock = fmt(e["sb3_epoch_s"], ".1f")
+            if "after" in timed:
+                clock += f" ({timed['before']:.1f} / {timed['after']:.1f})"
             lines.append(
                 f"| {variant} | {seed}{running} | {fmt(e['epoch_0.5'])} | {fmt(e['epoch_0.9'])} | "
                 f"{steps(e.get('env_steps_0.9'))} | {fmt(wall, '.1f')} | "
-                f"{fmt(e['sb3_epochs_0.9'], '.1f')} | {fmt(e['sb3_epoch_s'], '.1f')} | "
+                f"{fmt(e['sb3_epochs_0.9'], '.1f')} | {clock} | "
                 f"{fmt(e['mean_success'], '.3f')} |"
             )
         med_wall = summary["median_wall_0.9_s"]
@@ -238,7 +257,7 @@ def main() -> int:
     parser.add_argument("-o", "--out", type=Path, default=Path("runs/time-to-solve"), help="OUT.json, OUT.png")
     args = parser.parse_args()
     clocks_file = args.out.with_suffix(".clocks.json")
-    clocks: dict[str, float] = json.loads(clocks_file.read_text()) if clocks_file.exists() else {}
+    clocks: dict[str, Any] = json.loads(clocks_file.read_text()) if clocks_file.exists() else {}
 
     def save() -> None:
         clocks_file.parent.mkdir(parents=True, exist_ok=True)
@@ -256,7 +275,7 @@ def main() -> int:
         )  # fmt: skip
     spec = sweep.load(args.spec, log=lambda line: None)
     runs: dict[str, dict[int, list[dict[str, float]]]] = {}
-    run_clocks: dict[str, dict[int, float]] = {}
+    run_clocks: dict[str, dict[int, Any]] = {}
     budget = max(r.target for r in spec.runs)
     unfinished = set()
     for run in spec.runs:

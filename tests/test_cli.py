@@ -61,6 +61,19 @@ def test_print_config_explains_every_field(capsys):
 
 
 @pytest.mark.integration
+def test_a_named_preset_is_in_the_first_line_and_the_saved_config_and_flags_stay_above_it(tmp_path):
+    run = tmp_path / "run"
+    r = run_herkit("train", *QUICK, "--preset", "fast", "--epochs", "1", "--out", str(run))  # QUICK: 5 updates
+    assert r.returncode == 0, r.stderr
+    first = r.stdout.splitlines()[0]
+    assert "TQC+HER on FetchReach-v4" in first and "bf16-hidden, preset fast" in first
+    saved = json.loads((run / "config.json").read_text())["config"]
+    assert (saved["train"]["preset"], saved["agent"]["algo"], saved["train"]["batches_per_cycle"]) == ("fast", "tqc", 5)
+    paper = run_herkit("train", *QUICK, "--epochs", "0", "--out", str(tmp_path / "p")).stdout.splitlines()[0]
+    assert "TD3+HER" in paper and "preset" not in paper
+
+
+@pytest.mark.integration
 def test_same_seed_same_progress(tmp_path):
     for name in ("a", "b"):
         r = run_herkit("train", *QUICK, "--epochs", "2", "--seed", "4", "--out", str(tmp_path / name))

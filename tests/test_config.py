@@ -31,6 +31,31 @@ def test_algo_switches():
     assert mixed.n_critics == 2 and mixed.policy_delay == 1  # explicit settings win
 
 
+def test_fast_preset_is_tqc_bf16_hidden_with_half_the_updates_and_everything_else_the_paper(tmp_path):
+    paper, fast = resolve(make_config(), 50), resolve(make_config({"preset": "fast"}), 50)
+    assert (fast.agent.algo, fast.agent.precision, fast.train.batches_per_cycle) == ("tqc", "bf16-hidden", 20)
+    assert fast.train.preset == "fast" and paper.train.preset == "paper"
+    changed = _changed(fast, paper)
+    derived_from_tqc = {(s, k) for s, k in _changed(resolve(make_config({"algo": "tqc"}), 50), paper) if s == "agent"}
+    # What differs: the preset's three values, its name, and what resolve() derives from algo=tqc.
+    preset = {("train", "preset"), ("agent", "algo"), ("agent", "precision"), ("train", "batches_per_cycle")}
+    assert changed == preset | derived_from_tqc and ("agent", "policy_delay") in derived_from_tqc
+    # The file and the command line stay above the preset; a saved config comes back the same.
+    over = make_config({"preset": "fast", "algo": "sac", "batches_per_cycle": 40})
+    assert (over.agent.algo, over.agent.precision, over.train.batches_per_cycle) == ("sac", "bf16-hidden", 40)
+    path = tmp_path / "c.toml"
+    path.write_text('[train]\npreset = "fast"\nbatches_per_cycle = 30\n')
+    from_file = make_config(load_file(path))
+    assert (from_file.agent.algo, from_file.train.batches_per_cycle) == ("tqc", 30)
+    assert from_dict(fast.to_dict()) == fast
+    with pytest.raises(ConfigError, match="preset must be one of paper, fast"):
+        make_config({"preset": "quick"})
+
+
+def _changed(a, b):
+    return {(s, k) for s, values in a.to_dict().items() for k, v in values.items() if v != b.to_dict()[s][k]}
+
+
 def test_replay_k_is_the_one_knob_and_strategy_none_the_one_switch():
     assert resolve(make_config({"replay_k": 1}), 50).her.replay_prob == 0.5
     assert resolve(make_config({"replay_k": "inf"}), 50).her.replay_prob == 1.0

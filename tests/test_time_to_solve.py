@@ -116,3 +116,47 @@ def test_an_unfinished_run_is_shown_but_neither_fails_nor_pairs():
     assert not only_running["variants"]["new"]["protocol"]["may_become_default"]
     counted = time_to_solve.analyse(runs, {}, "base", 30)["variants"]["fast"]  # as a finished run: it failed
     assert counted["failed_0.9"] == 1 and counted["paired"]["seeds"] == [1, 2, 3, 4, 5]
+
+
+def test_the_clock_is_the_mean_of_the_timings_before_and_after_a_run_where_both_exist():
+    assert time_to_solve.clock_seconds(40.0) == 40.0 and time_to_solve.clock_seconds(None) is None
+    assert time_to_solve.clock_seconds({"before": 30.0, "after": 50.0}) == 40.0
+    assert time_to_solve.clock_seconds({"before": 30.0}) == 30.0  # a run cut short: no timing after it
+    runs = {"base": {1: rows(solved_at(3, 30))}, "fast": {1: rows(solved_at(3, 30)), 2: rows(solved_at(3, 30))}}
+    clocks = {"base": {1: 20.0}, "fast": {1: {"before": 10.0, "after": 30.0}, 2: {"before": 15.0}}}
+    out = time_to_solve.analyse(runs, clocks, "base", 30)
+    fast, base = out["variants"]["fast"]["seeds"], out["variants"]["base"]["seeds"]
+    assert fast[1]["sb3_epochs_0.9"] == pytest.approx(30.0 / 20.0) and fast[1]["sb3_epoch_s"] == 20.0
+    assert fast[2]["sb3_epochs_0.9"] == pytest.approx(30.0 / 15.0) and base[1]["sb3_epochs_0.9"] == 1.5
+    assert "| fast | 1 | 3 | 3 | - | 0.5 | 1.5 | 20.0 (10.0 / 30.0) |" in time_to_solve.table(out)
+
+
+def test_run_sweep_times_the_machine_before_every_run_and_after_the_ones_that_finished(monkeypatch, tmp_path):
+    class Run:
+        def __init__(self, seed, finishes):
+            self.variant, self.seed, self.name, self.finishes, self.done = "v", seed, f"E/v/s{seed}", finishes, False
+            self.state, self.message = "", ""
+
+        def finished(self):
+            return self.done
+
+    runs = [Run(1, True), Run(2, False)]
+    spec = type("Spec", (), {"runs": runs, "out": tmp_path, "spec_path": tmp_path / "s.toml", "log": print})
+    timings = iter([31.0, 49.0, 33.0, 99.0])
+    ran = []
+
+    def run_one(single):
+        (run,) = single.runs
+        ran.append(run.name)
+        run.done = run.finishes
+        return not run.finishes
+
+    monkeypatch.setattr(time_to_solve.sweep, "load", lambda path, log: spec)
+    monkeypatch.setattr(time_to_solve.sweep, "Sweep", lambda runs, *a: type("S", (), {"runs": runs})())
+    monkeypatch.setattr(time_to_solve.sweep, "run", run_one)
+    monkeypatch.setattr(time_to_solve, "time_sb3_epoch", lambda env, seed: next(timings))
+    clocks, saves = {}, []
+    time_to_solve.run_sweep(tmp_path / "s.toml", clocks, "FetchPush-v4", lambda: saves.append(dict(clocks)), set())
+    assert ran == ["E/v/s1", "E/v/s2"]
+    assert clocks == {"E/v/s1": {"before": 31.0, "after": 49.0}, "E/v/s2": {"before": 33.0}}  # s2 was cut short
+    assert len(saves) == 3  # each timing saved as soon as it is made

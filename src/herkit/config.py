@@ -211,7 +211,8 @@ class AgentConfig:
 class TrainConfig:
     preset: str = _f(
         "paper",
-        "named bundle of settings under the config file and the command line: paper (the paper's recipe)",
+        "named bundle of settings under the config file and the command line: paper (the paper's recipe) | "
+        "fast (TQC+HER, bf16 hidden layers, 20 updates a cycle: FetchPush solved in ~11 epochs; not the paper's)",
     )
     epochs: int = _f(50, "training epochs", range=NON_NEGATIVE, resumable=True, baselines="n_epochs")
     stop_at_success: float | None = _f(
@@ -321,6 +322,10 @@ SECTIONS: dict[str, type] = {
 # Named bundles of settings, applied under the config file and the command line.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
+    # The fastest setting measured to solve FetchPush (docs/performance.md, time to solve): another
+    # learner (TQC+HER), bf16 hidden layers, and half the paper's updates a cycle. Not the paper's
+    # recipe; the learner and precision can be overridden like any preset value.
+    "fast": {"algo": "tqc", "precision": "bf16-hidden", "batches_per_cycle": 20},
 }
 
 # Old names: renamed keys map to their new name; the others are converted (or dropped) with a warning.
