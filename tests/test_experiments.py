@@ -333,3 +333,37 @@ def test_sweep_runs_get_a_core_share_not_a_thread_count(tmp_path, monkeypatch):
     assert available_cores() == 1
     monkeypatch.setenv(CORES_VARIABLE, str(machine + 5))
     assert available_cores() == machine  # never more than the affinity mask
+
+
+@pytest.mark.parametrize(("code", "state"), [(143, "interrupted"), (130, "interrupted"), (1, "failed")])
+def test_a_training_stopped_by_a_signal_is_interrupted_not_failed_and_its_student_waits(
+    tmp_path, monkeypatch, code, state
+):
+    spec = spec_file(tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\n[variants.b]\ndemos_from = "a"\n')
+    s = sweep.load(spec, tmp_path / "out", jobs=1, log=lambda line: None)
+    started = []
+
+    class Exited:  # a training process that has already ended with ``code``
+        returncode = code
+
+        def poll(self):
+            return code
+
+    def start(run, cores):
+        started.append(run.name)
+        run.out.mkdir(parents=True, exist_ok=True)
+        (run.out / "sweep.log").write_text("herkit: error: the learner's loss is not finite\n")
+        run.process, run.state, run.started = Exited(), "running", time.time()
+        run.process.log = open(run.out / "sweep.log")  # noqa: SIM115 (closed by _finish)
+
+    monkeypatch.setattr(sweep, "_start", start)
+    assert sweep.run(s, poll_s=0.01) == 2  # neither run is done
+    teacher, student = s.runs
+    assert started == [teacher.name] and (teacher.state, student.state) == (state, "skipped")
+    assert f"its demonstrator {teacher.name} {state}" == student.message
+    if state == "interrupted":
+        assert "run the sweep again to resume" in teacher.message and "interrupted" in sweep.status_line(s)
+    else:
+        assert "not finite" in teacher.message
+    summary = json.loads((tmp_path / "out" / "sweep.json").read_text())["runs"]
+    assert summary[teacher.name]["state"] == state

@@ -42,7 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from herkit.config import ConfigError, flatten, make_config, toml_value
-from herkit.errors import HerkitError
+from herkit.errors import EXIT_SIGINT, EXIT_SIGTERM, HerkitError
 from herkit.logger import read_progress
 from herkit.machine import CORES_VARIABLE, available_cores
 from herkit.rundir import RunDir
@@ -65,7 +65,7 @@ class SweepRun:
     target: int = 0  # epochs the run should reach (from its settings)
     stop_at_success: float | None = None  # or stop once test success reaches this
     teacher: SweepRun | None = None
-    state: str = "queued"  # queued, running, done, failed, skipped
+    state: str = "queued"  # queued, running, done, failed, skipped, interrupted
     message: str = ""
     record: tuple[int, str] | None = None  # (episodes, checkpoint) to record from the teacher first
     started: float | None = None
@@ -300,6 +300,11 @@ def _finish(run: SweepRun, code: int) -> None:
     run.ended = time.time()
     if code == 0:
         run.state = "done"
+    elif code in (EXIT_SIGINT, EXIT_SIGTERM, -signal.SIGINT, -signal.SIGTERM):
+        # Stopped from outside (a `kill` of the training, a machine going down), not a fault: herkit
+        # train checkpoints on the way out (else its last checkpoint stands); the sweep run again resumes it.
+        run.state = "interrupted"
+        run.message = f"stopped by a signal at epoch {run.epochs_done()}/{run.target}; run the sweep again to resume"
     else:
         run.state = "failed"
         try:
@@ -311,18 +316,21 @@ def _finish(run: SweepRun, code: int) -> None:
 
 
 def status_line(sweep: Sweep) -> str:
-    counts = {s: sum(r.state == s for r in sweep.runs) for s in ("done", "running", "queued", "failed", "skipped")}
+    states = ("done", "running", "queued", "failed", "skipped", "interrupted")
+    counts = {s: sum(r.state == s for r in sweep.runs) for s in states}
     running = " | ".join(
         f"{r.name}: epoch {r.epochs_done()}/{r.target} ({r.last_success()})" for r in sweep.runs if r.state == "running"
     )
     head = f"sweep: {counts['done']} done, {counts['running']} running, {counts['queued']} queued"
-    if counts["failed"] or counts["skipped"]:
+    if counts["failed"] or counts["skipped"] or counts["interrupted"]:
         head += f", {counts['failed']} failed, {counts['skipped']} skipped"
+        head += f", {counts['interrupted']} interrupted" if counts["interrupted"] else ""
     return head + (f" | {running}" if running else "")
 
 
 def run(sweep: Sweep, poll_s: float = 1.0) -> int:
-    """Run every queued run, at most ``jobs`` at a time; returns the number of failed or skipped runs."""
+    """Run every queued run, at most ``jobs`` at a time; returns the number of runs not done (failed,
+    skipped, or interrupted by a signal)."""
     for r in sweep.runs:
         if r.finished():
             r.state, r.message = "done", "finished earlier"
@@ -337,7 +345,7 @@ def run(sweep: Sweep, poll_s: float = 1.0) -> int:
         _write_summary(sweep)
         raise
     _write_summary(sweep)
-    return sum(r.state in ("failed", "skipped") for r in sweep.runs)
+    return sum(r.state in ("failed", "skipped", "interrupted") for r in sweep.runs)
 
 
 def _stop_running(sweep: Sweep, grace_s: float = 600.0) -> None:
@@ -371,7 +379,11 @@ def _schedule(sweep: Sweep, cores: int, poll_s: float) -> None:
             if r.state == "running" and r.process.poll() is not None:
                 _finish(r, r.process.returncode)
                 sweep.log(f"{r.name}: {r.state}{': ' + r.message if r.message else ''}")
-            if r.state == "queued" and r.teacher is not None and r.teacher.state in ("failed", "skipped"):
+            if (
+                r.state == "queued"
+                and r.teacher is not None
+                and r.teacher.state in ("failed", "skipped", "interrupted")
+            ):
                 r.state, r.message = "skipped", f"its demonstrator {r.teacher.name} {r.teacher.state}"
                 sweep.log(f"{r.name}: skipped ({r.message})")
             elif r.state == "queued" and r.teacher is not None and r.teacher.state == "done":
