@@ -7,8 +7,7 @@ is the run's clock; runs timed only before it, as the first ones were, use that 
 variant: the epoch and the wall time at which test success first reached 0.5 and 0.9, in seconds and
 in SB3 epochs; the median and spread over seeds; how many seeds never got there; the paired per-seed
 differences against the baseline; and the protocol's verdict on whether the variant may become the
-default. Writes JSON and a figure (success
-against wall time and against epochs).
+default. Writes JSON and a figure (success against wall time and against epochs).
 
     python benchmarks/time_to_solve.py experiments/time-to-solve-push.toml --baseline fp32 \\
         -o docs/benchmarks/time-to-solve-push
