@@ -212,7 +212,7 @@ class TrainConfig:
     preset: str = _f(
         "paper",
         "named bundle of settings under the config file and the command line: paper (the paper's recipe) | "
-        "fast (TQC+HER, bf16 hidden layers, 20 updates a cycle: FetchPush solved in ~11 epochs; not the paper's)",
+        "fast (TQC+HER, bf16 hidden layers, 20 updates a cycle: FetchPush solved in 9-11 epochs; not the paper's)",
     )
     epochs: int = _f(50, "training epochs", range=NON_NEGATIVE, resumable=True, baselines="n_epochs")
     stop_at_success: float | None = _f(
