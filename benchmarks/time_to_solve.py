@@ -54,7 +54,8 @@ def clock_seconds(clock: float | dict[str, float] | None) -> float | None:
     exist (the machine's speed drifts within a run), else the one timed before it."""
     if clock is None or isinstance(clock, (int, float)):
         return clock
-    return statistics.fmean(clock[k] for k in ("before", "after") if k in clock)
+    timed = [clock[k] for k in ("before", "after") if clock.get(k) is not None]
+    return statistics.fmean(timed) if timed else None
 
 
 def time_sb3_epoch(env_id: str, seed: int) -> float:
@@ -111,7 +112,7 @@ def analyse(
             timed = clocks.get(variant, {}).get(seed)
             clock = clock_seconds(timed)
             entry: dict[str, Any] = {"epochs_run": len(rows), "sb3_epoch_s": clock}
-            entry["sb3_epoch_timed_s"] = timed if isinstance(timed, dict) else {"before": timed}
+            entry["sb3_epoch_timed_s"] = timed if isinstance(timed, dict) or timed is None else {"before": timed}
             entry["finished"] = (variant, seed) not in unfinished
             entry["env_steps_per_epoch"] = env_steps_per_epoch(rows)
             entry["mean_success"] = statistics.fmean(r["test/success_rate"] for r in rows) if rows else None

@@ -1,3 +1,5 @@
+import dataclasses
+
 import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
@@ -48,6 +50,15 @@ def test_fast_preset_is_tqc_bf16_hidden_with_half_the_updates_and_everything_els
     from_file = make_config(load_file(path))
     assert (from_file.agent.algo, from_file.train.batches_per_cycle) == ("tqc", 30)
     assert from_dict(fast.to_dict()) == fast
+    # What --resume and load_policy rebuild: the saved values stay above the preset they name ...
+    resumed = from_dict(resolve(over, 50).to_dict())
+    assert (resumed.agent.algo, resumed.train.batches_per_cycle) == ("sac", 40)
+    # ... and a saved config keeps loading if its preset is renamed or removed (it holds every value).
+    gone = fast.to_dict()
+    gone["train"]["preset"] = "renamed-since"
+    back = from_dict(gone)
+    assert back.train.preset == "renamed-since"
+    assert dataclasses.replace(back, train=dataclasses.replace(back.train, preset="fast")) == fast
     with pytest.raises(ConfigError, match="preset must be one of paper, fast"):
         make_config({"preset": "quick"})
 

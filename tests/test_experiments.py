@@ -335,12 +335,52 @@ def test_sweep_runs_get_a_core_share_not_a_thread_count(tmp_path, monkeypatch):
     assert available_cores() == machine  # never more than the affinity mask
 
 
-@pytest.mark.parametrize(("code", "state"), [(143, "interrupted"), (130, "interrupted"), (1, "failed")])
-def test_a_training_stopped_by_a_signal_is_interrupted_not_failed_and_its_student_waits(
-    tmp_path, monkeypatch, code, state
+def test_a_variants_preset_sits_between_the_specs_defaults_and_the_variant(tmp_path):
+    spec = spec_file(
+        tmp_path,
+        '[sweep]\nenvs = ["FetchPush-v4"]\n[defaults]\nalgo = "td3"\nprecision = "fp32"\n'
+        '[variants.plain]\n[variants.fast]\npreset = "fast"\n[variants.fast-td3]\npreset = "fast"\nalgo = "td3"\n',
+    )
+    s = sweep.load(spec, tmp_path / "out", log=lambda line: None)
+    got = {r.variant: sweep.make_config(r.settings) for r in s.runs}
+    assert (got["plain"].agent.algo, got["plain"].agent.precision, got["plain"].train.batches_per_cycle) == (
+        "td3",
+        "fp32",
+        40,
+    )
+    assert (got["fast"].agent.algo, got["fast"].agent.precision, got["fast"].train.batches_per_cycle) == (
+        "tqc",
+        "bf16-hidden",
+        20,
+    )  # the preset beats [defaults], as on the command line it beats the defaults
+    assert (got["fast-td3"].agent.algo, got["fast-td3"].train.batches_per_cycle) == ("td3", 20)
+    # A preset in [defaults] is the whole spec's, under [defaults]' own keys (as in a config file).
+    whole = spec_file(
+        tmp_path, '[sweep]\nenvs = ["FetchPush-v4"]\n[defaults]\npreset = "fast"\nalgo = "sac"\n[variants.a]\n'
+    )
+    (run,) = sweep.load(whole, tmp_path / "out2", log=lambda line: None).runs
+    config = sweep.make_config(run.settings)
+    assert (config.agent.algo, config.agent.precision, config.train.preset) == ("sac", "bf16-hidden", "fast")
+
+
+@pytest.mark.parametrize(
+    ("code", "epochs_done", "state"),
+    [
+        (143, 0, "interrupted"),
+        (130, 0, "interrupted"),
+        (-15, 0, "interrupted"),
+        (-2, 0, "interrupted"),
+        (143, 2, "done"),  # stopped just after its last epoch: finished
+        (1, 0, "failed"),
+    ],
+)
+def test_a_training_stopped_by_a_signal_is_interrupted_not_failed_and_its_student_is_skipped(
+    tmp_path, monkeypatch, code, epochs_done, state
 ):
-    spec = spec_file(tmp_path, '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\n[variants.b]\ndemos_from = "a"\n')
-    s = sweep.load(spec, tmp_path / "out", jobs=1, log=lambda line: None)
+    from herkit.logger import write_progress
+
+    body = '[sweep]\nenvs = ["FetchReach-v4"]\n[defaults]\nepochs = 2\n[variants.a]\n[variants.b]\ndemos_from = "a"\n'
+    s = sweep.load(spec_file(tmp_path, body), tmp_path / "out", jobs=1, log=lambda line: None)
     started = []
 
     class Exited:  # a training process that has already ended with ``code``
@@ -353,17 +393,31 @@ def test_a_training_stopped_by_a_signal_is_interrupted_not_failed_and_its_studen
         started.append(run.name)
         run.out.mkdir(parents=True, exist_ok=True)
         (run.out / "sweep.log").write_text("herkit: error: the learner's loss is not finite\n")
+        if epochs_done:
+            write_progress(
+                run.out / "progress.csv", [{"epoch": e + 1, "test/success_rate": 0.1} for e in range(epochs_done)]
+            )
         run.process, run.state, run.started = Exited(), "running", time.time()
         run.process.log = open(run.out / "sweep.log")  # noqa: SIM115 (closed by _finish)
 
+    polls = []
+
+    def sleep(seconds):  # a student left waiting forever would hang the sweep: fail instead
+        polls.append(seconds)
+        assert len(polls) < 100, "the sweep kept waiting"
+
     monkeypatch.setattr(sweep, "_start", start)
-    assert sweep.run(s, poll_s=0.01) == 2  # neither run is done
+    monkeypatch.setattr(sweep.time, "sleep", sleep)
+    assert sweep.run(s, poll_s=0.01) == (1 if state == "done" else 2)  # runs not done
     teacher, student = s.runs
     assert started == [teacher.name] and (teacher.state, student.state) == (state, "skipped")
-    assert f"its demonstrator {teacher.name} {state}" == student.message
+    if state == "done":  # it recorded no demos (none in its run directory): skipped for that
+        assert "recorded no successful test episodes" in student.message
+    else:
+        assert f"its demonstrator {teacher.name} {state}" == student.message
     if state == "interrupted":
         assert "run the sweep again to resume" in teacher.message and "interrupted" in sweep.status_line(s)
-    else:
+    elif state == "failed":
         assert "not finite" in teacher.message
     summary = json.loads((tmp_path / "out" / "sweep.json").read_text())["runs"]
     assert summary[teacher.name]["state"] == state

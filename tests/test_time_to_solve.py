@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -122,6 +123,7 @@ def test_the_clock_is_the_mean_of_the_timings_before_and_after_a_run_where_both_
     assert time_to_solve.clock_seconds(40.0) == 40.0 and time_to_solve.clock_seconds(None) is None
     assert time_to_solve.clock_seconds({"before": 30.0, "after": 50.0}) == 40.0
     assert time_to_solve.clock_seconds({"before": 30.0}) == 30.0  # a run cut short: no timing after it
+    assert time_to_solve.clock_seconds({}) is None
     runs = {"base": {1: rows(solved_at(3, 30))}, "fast": {1: rows(solved_at(3, 30)), 2: rows(solved_at(3, 30))}}
     clocks = {"base": {1: 20.0}, "fast": {1: {"before": 10.0, "after": 30.0}, 2: {"before": 15.0}}}
     out = time_to_solve.analyse(runs, clocks, "base", 30)
@@ -156,7 +158,14 @@ def test_run_sweep_times_the_machine_before_every_run_and_after_the_ones_that_fi
     monkeypatch.setattr(time_to_solve.sweep, "run", run_one)
     monkeypatch.setattr(time_to_solve, "time_sb3_epoch", lambda env, seed: next(timings))
     clocks, saves = {}, []
-    time_to_solve.run_sweep(tmp_path / "s.toml", clocks, "FetchPush-v4", lambda: saves.append(dict(clocks)), set())
+    time_to_solve.run_sweep(
+        tmp_path / "s.toml", clocks, "FetchPush-v4", lambda: saves.append(json.dumps(clocks)), set()
+    )
     assert ran == ["E/v/s1", "E/v/s2"]
     assert clocks == {"E/v/s1": {"before": 31.0, "after": 49.0}, "E/v/s2": {"before": 33.0}}  # s2 was cut short
-    assert len(saves) == 3  # each timing saved as soon as it is made
+    # Each timing is saved (clocks.json written) as soon as it is made, before the next run starts.
+    assert [json.loads(x) for x in saves] == [
+        {"E/v/s1": {"before": 31.0}},
+        {"E/v/s1": {"before": 31.0, "after": 49.0}},
+        {"E/v/s1": {"before": 31.0, "after": 49.0}, "E/v/s2": {"before": 33.0}},
+    ]

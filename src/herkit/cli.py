@@ -262,7 +262,7 @@ def _train_holding(args: argparse.Namespace, world: Any, held: contextlib.ExitSt
         if world.main:  # before loading anything: a second resume of a run still training stops here
             held.enter_context(RunDir(run_dir).lock())
         saved, state = load_resume_state(run_dir, world)
-        config = make_config({**_flat(saved), **overrides}, quiet=True)
+        config = make_config({**_flat(saved), **overrides}, quiet=True, saved=True)
         trainer = Trainer(config, run_dir, resume_state=state, world=world)
         say(f"resuming {run_dir} after epoch {trainer.progress.epoch} (cycle {trainer.progress.cycle})", flush=True)
     else:

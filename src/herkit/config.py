@@ -535,15 +535,17 @@ def _upgrade(overrides: dict[str, Any], quiet: bool) -> dict[str, Any]:
     return out
 
 
-def make_config(overrides: dict[str, Any] | None = None, quiet: bool = False) -> Config:
-    """Build a Config from flat overrides over the preset they name (coerced; not yet resolved)."""
+def make_config(overrides: dict[str, Any] | None = None, quiet: bool = False, saved: bool = False) -> Config:
+    """Build a Config from flat overrides over the preset they name (coerced; not yet resolved).
+    ``saved``: the overrides are a saved config, which holds every value, so a preset this version
+    no longer knows (renamed, removed) applies nothing instead of being an error."""
     overrides = _upgrade(dict(overrides or {}), quiet)
     preset = str(overrides.get("preset", "paper"))
-    if preset not in PRESETS:
+    if preset not in PRESETS and not saved:
         raise ConfigError(f"preset must be one of {', '.join(PRESETS)}; got {preset!r}")
     per_section: dict[str, dict[str, Any]] = {s: {} for s in SECTIONS}
     index = _field_index()
-    for name, value in {**PRESETS[preset], **overrides}.items():
+    for name, value in {**PRESETS.get(preset, {}), **overrides}.items():
         if name not in index:
             raise ConfigError(f"unknown config key {name!r} (see `herkit train --print-config`)")
         per_section[index[name][0]][name] = coerce(name, value)
@@ -671,4 +673,4 @@ def resumable_fields() -> set[str]:
 
 def from_dict(data: dict[str, Any]) -> Config:
     """Rebuild a Config saved with :meth:`Config.to_dict` (checkpoint, run dir), old key names included."""
-    return make_config(flatten(data), quiet=True)
+    return make_config(flatten(data), quiet=True, saved=True)

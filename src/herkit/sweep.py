@@ -41,13 +41,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from herkit.config import ConfigError, flatten, make_config, toml_value
+from herkit.config import PRESETS, ConfigError, flatten, make_config, toml_value
 from herkit.errors import EXIT_SIGINT, EXIT_SIGTERM, HerkitError
 from herkit.logger import read_progress
 from herkit.machine import CORES_VARIABLE, available_cores
 from herkit.rundir import RunDir
 
 RUN_INFO = "sweep_run.json"
+# Exit statuses of a training stopped by SIGINT / SIGTERM: herkit train's own, or the signal's.
+STOPPED_BY_SIGNAL = (EXIT_SIGINT, EXIT_SIGTERM, -signal.SIGINT, -signal.SIGTERM)
 SWEEP_KEYS = ("demos_from", "demos_record", "demos_checkpoint")  # a variant's keys that are not train settings
 
 
@@ -142,6 +144,15 @@ def _targets(settings: dict[str, Any]) -> tuple[int, float | None]:
     return int(train.epochs), train.stop_at_success
 
 
+def _variant_settings(defaults: dict[str, Any], name: str, variant: dict[str, Any]) -> dict[str, Any]:
+    """A variant's flat settings over the spec's [defaults]. A preset the variant names sits between
+    the two, as on the command line (defaults < preset < file < flags): with `algo = "td3"` in
+    [defaults], `preset = "fast"` in a variant still gives that variant the preset's TQC."""
+    own = flatten({k: x for k, x in variant.items() if k not in SWEEP_KEYS}, source=name)
+    under = PRESETS.get(str(own["preset"]), {}) if "preset" in own else {}
+    return {**defaults, **under, **own}
+
+
 def load(
     path: Path,
     out: Path | None = None,
@@ -192,7 +203,7 @@ def load(
             node = teachers.get(node)
     for name, v in variants.items():
         try:
-            make_config({**defaults, **flatten({k: x for k, x in v.items() if k not in SWEEP_KEYS}, source=name)})
+            make_config(_variant_settings(defaults, name, v))
         except ConfigError as exc:
             raise SweepError(f"{path}: variant {name!r}: {exc}") from None
     wanted = set(variants)
@@ -217,8 +228,7 @@ def load(
     for env in envs:
         for seed in seeds:
             for name in order:
-                v = {k: x for k, x in variants[name].items() if k not in SWEEP_KEYS}
-                settings = {**defaults, **flatten(v, source=name), "env_id": env, "seed": int(seed)}
+                settings = {**_variant_settings(defaults, name, variants[name]), "env_id": env, "seed": int(seed)}
                 epochs, stop_at = _targets(settings)
                 where = out / env_dir_name(env) / name / f"s{seed}"
                 run = SweepRun(env, name, int(seed), where, settings, epochs, stop_at)
@@ -298,11 +308,12 @@ def _start(run: SweepRun, cores: int) -> None:
 def _finish(run: SweepRun, code: int) -> None:
     run.process.log.close()
     run.ended = time.time()
-    if code == 0:
+    if code == 0 or (code in STOPPED_BY_SIGNAL and run.finished()):  # stopped right after its last epoch
         run.state = "done"
-    elif code in (EXIT_SIGINT, EXIT_SIGTERM, -signal.SIGINT, -signal.SIGTERM):
+    elif code in STOPPED_BY_SIGNAL:
         # Stopped from outside (a `kill` of the training, a machine going down), not a fault: herkit
-        # train checkpoints on the way out (else its last checkpoint stands); the sweep run again resumes it.
+        # train checkpoints on the way out (a process killed before it could has its last checkpoint,
+        # if any); the sweep run again resumes it.
         run.state = "interrupted"
         run.message = f"stopped by a signal at epoch {run.epochs_done()}/{run.target}; run the sweep again to resume"
     else:
@@ -379,11 +390,8 @@ def _schedule(sweep: Sweep, cores: int, poll_s: float) -> None:
             if r.state == "running" and r.process.poll() is not None:
                 _finish(r, r.process.returncode)
                 sweep.log(f"{r.name}: {r.state}{': ' + r.message if r.message else ''}")
-            if (
-                r.state == "queued"
-                and r.teacher is not None
-                and r.teacher.state in ("failed", "skipped", "interrupted")
-            ):
+            # A teacher in any state but these has ended without demos for this sweep run.
+            if r.state == "queued" and r.teacher is not None and r.teacher.state not in ("queued", "running", "done"):
                 r.state, r.message = "skipped", f"its demonstrator {r.teacher.name} {r.teacher.state}"
                 sweep.log(f"{r.name}: skipped ({r.message})")
             elif r.state == "queued" and r.teacher is not None and r.teacher.state == "done":
