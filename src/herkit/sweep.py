@@ -50,6 +50,8 @@ from herkit.rundir import RunDir
 RUN_INFO = "sweep_run.json"
 # Exit statuses of a training stopped by SIGINT / SIGTERM: herkit train's own, or the signal's.
 STOPPED_BY_SIGNAL = (EXIT_SIGINT, EXIT_SIGTERM, -signal.SIGINT, -signal.SIGTERM)
+# The states a run ends in without being done (its students are skipped; the sweep's exit is 1).
+NOT_DONE = ("failed", "skipped", "interrupted")
 SWEEP_KEYS = ("demos_from", "demos_record", "demos_checkpoint")  # a variant's keys that are not train settings
 
 
@@ -327,13 +329,12 @@ def _finish(run: SweepRun, code: int) -> None:
 
 
 def status_line(sweep: Sweep) -> str:
-    states = ("done", "running", "queued", "failed", "skipped", "interrupted")
-    counts = {s: sum(r.state == s for r in sweep.runs) for s in states}
+    counts = {s: sum(r.state == s for r in sweep.runs) for s in ("done", "running", "queued", *NOT_DONE)}
     running = " | ".join(
         f"{r.name}: epoch {r.epochs_done()}/{r.target} ({r.last_success()})" for r in sweep.runs if r.state == "running"
     )
     head = f"sweep: {counts['done']} done, {counts['running']} running, {counts['queued']} queued"
-    if counts["failed"] or counts["skipped"] or counts["interrupted"]:
+    if any(counts[s] for s in NOT_DONE):
         head += f", {counts['failed']} failed, {counts['skipped']} skipped"
         head += f", {counts['interrupted']} interrupted" if counts["interrupted"] else ""
     return head + (f" | {running}" if running else "")
@@ -356,7 +357,7 @@ def run(sweep: Sweep, poll_s: float = 1.0) -> int:
         _write_summary(sweep)
         raise
     _write_summary(sweep)
-    return sum(r.state in ("failed", "skipped", "interrupted") for r in sweep.runs)
+    return sum(r.state in NOT_DONE for r in sweep.runs)
 
 
 def _stop_running(sweep: Sweep, grace_s: float = 600.0) -> None:
@@ -390,8 +391,7 @@ def _schedule(sweep: Sweep, cores: int, poll_s: float) -> None:
             if r.state == "running" and r.process.poll() is not None:
                 _finish(r, r.process.returncode)
                 sweep.log(f"{r.name}: {r.state}{': ' + r.message if r.message else ''}")
-            # A teacher in any state but these has ended without demos for this sweep run.
-            if r.state == "queued" and r.teacher is not None and r.teacher.state not in ("queued", "running", "done"):
+            if r.state == "queued" and r.teacher is not None and r.teacher.state in NOT_DONE:
                 r.state, r.message = "skipped", f"its demonstrator {r.teacher.name} {r.teacher.state}"
                 sweep.log(f"{r.name}: skipped ({r.message})")
             elif r.state == "queued" and r.teacher is not None and r.teacher.state == "done":
