@@ -1,0 +1,127 @@
+"""Where a FetchPickAndPlace policy fails: success by the target's height above the table, and what
+the object did in each failed episode. Deterministic episodes through ``herkit.load_policy``, one
+env, seeds ``--seed + i`` (apart from training's and from evaluate_results.py's). Prints a table per
+policy and writes JSON.
+
+    .venv/bin/python scripts/pnp_breakdown.py docs/results/paper/FetchPickAndPlace-v4/*/s1/policy.pt \\
+        --episodes 200 --json docs/results/paper/breakdown.json
+
+Half of PickAndPlace's targets are on the table (the object only has to be pushed there) and half in
+the air, up to 45 cm above it (it has to be grasped and lifted): a policy that pushes well and never
+lifts succeeds on about half of the episodes. Each failure is one of: ``untouched`` (the object moved
+less than 1 cm), ``not lifted`` (moved, never 2 cm above its start), ``lifted, missed`` (raised but
+not within the 5 cm success radius at the end).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+# Target heights above the object's resting height, in metres: on the table, low, middle, high.
+HEIGHT_BINS = (0.0, 0.01, 0.10, 0.25, 0.46)
+MOVED = 0.01  # the object counts as touched once it is this far from where it started
+LIFTED = 0.02  # ... and as lifted once it is this far above its start
+
+
+@dataclass(frozen=True)
+class Episode:
+    goal_height: float  # target z above the object's starting z
+    moved: float  # largest distance of the object from its start
+    lifted: float  # largest rise of the object above its start
+    success: bool
+
+    @property
+    def outcome(self) -> str:
+        if self.success:
+            return "success"
+        if self.moved < MOVED:
+            return "untouched"
+        if self.lifted < LIFTED:
+            return "not lifted"
+        return "lifted, missed"
+
+
+def episode_of(object_track: np.ndarray, goal: np.ndarray, success: bool) -> Episode:
+    """Summarise one episode from the object's positions (T+1, 3), the first the start, and its goal."""
+    start = object_track[0]
+    return Episode(
+        goal_height=float(goal[2] - start[2]),
+        moved=float(np.linalg.norm(object_track - start, axis=1).max()),
+        lifted=float((object_track[:, 2] - start[2]).max()),
+        success=bool(success),
+    )
+
+
+def bin_label(low: float, high: float) -> str:
+    return "on the table" if low == 0.0 else f"{100 * low:.0f}-{100 * high:.0f} cm up"
+
+
+def breakdown(episodes: list[Episode]) -> dict[str, dict[str, float | int]]:
+    """Per target-height bin: episodes, success rate, and the share of each failure outcome."""
+    table: dict[str, dict[str, float | int]] = {}
+    for low, high in zip(HEIGHT_BINS[:-1], HEIGHT_BINS[1:]):
+        rows = [e for e in episodes if low <= e.goal_height < high or (low == 0.0 and e.goal_height < low)]
+        n = len(rows)
+        entry: dict[str, float | int] = {"episodes": n}
+        for outcome in ("success", "untouched", "not lifted", "lifted, missed"):
+            entry[outcome] = sum(e.outcome == outcome for e in rows) / n if n else float("nan")
+        table[bin_label(low, high)] = entry
+    return table
+
+
+def run_episodes(policy_path: Path, episodes: int, seed: int) -> list[Episode]:
+    from herkit import load_policy
+    from herkit.envs import make_env
+
+    policy = load_policy(policy_path)
+    env = make_env(policy.env_id, policy.spec.env_kwargs)
+    out = []
+    try:
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed + i)
+            track, goal, success = [obs["achieved_goal"].copy()], obs["desired_goal"].copy(), False
+            for _ in range(policy.spec.horizon):
+                obs, _, terminated, truncated, info = env.step(policy(obs))
+                track.append(obs["achieved_goal"].copy())
+                success = bool(info["is_success"])
+                if terminated or truncated:
+                    break
+            out.append(episode_of(np.array(track), goal, success))
+    finally:
+        env.close()
+    return out
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("policies", type=Path, nargs="+", help="policy.pt files (herkit export) or run dirs")
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=7_000_000, help="first episode's reset seed")
+    parser.add_argument("--json", type=Path, default=None)
+    args = parser.parse_args()
+
+    results = {}
+    for path in args.policies:
+        episodes = run_episodes(path, args.episodes, args.seed)
+        table = breakdown(episodes)
+        rate = sum(e.success for e in episodes) / len(episodes)
+        print(f"\n{path}: success {rate:.3f} over {len(episodes)} episodes")
+        print("| target | episodes | success | failed: untouched | not lifted | lifted, missed |")
+        print("|---|---|---|---|---|---|")
+        for label, e in table.items():
+            shares = " | ".join(f"{e[k]:.2f}" for k in ("success", "untouched", "not lifted", "lifted, missed"))
+            print(f"| {label} | {e['episodes']} | {shares} |")
+        results[str(path)] = {"success_rate": rate, "bins": table, "episodes": [asdict(e) for e in episodes]}
+    if args.json:
+        args.json.write_text(json.dumps({"seed": args.seed, "episodes": args.episodes, "policies": results}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
