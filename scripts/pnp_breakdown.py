@@ -5,6 +5,10 @@ policy and writes JSON.
 
     .venv/bin/python scripts/pnp_breakdown.py docs/results/paper/FetchPickAndPlace-v4/*/s1/policy.pt \\
         --episodes 200 --json docs/results/paper/breakdown.json
+    .venv/bin/python scripts/pnp_breakdown.py --demos runs/sweeps/paper/FetchPickAndPlace-v4/TD3-HER/s1/demos
+
+With ``--demos`` it reads demo sets instead (Minari datasets, as ``herkit train --demos`` takes them):
+how many of their episodes have each kind of target, and in how many the object was lifted.
 
 Half of PickAndPlace's targets are on the table (the object only has to be pushed there) and half in
 the air, up to 45 cm above it (it has to be grasped and lifted): a policy that pushes well and never
@@ -17,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -62,17 +67,46 @@ def bin_label(low: float, high: float) -> str:
     return "on the table" if low == 0.0 else f"{100 * low:.0f}-{100 * high:.0f} cm up"
 
 
+def binned(episodes: list[Episode]) -> dict[str, list[Episode]]:
+    """The episodes by target height (HEIGHT_BINS; a target a hair below the start is on the table)."""
+    bins: dict[str, list[Episode]] = {}
+    for low, high in zip(HEIGHT_BINS[:-1], HEIGHT_BINS[1:]):
+        bins[bin_label(low, high)] = [
+            e for e in episodes if low <= e.goal_height < high or (low == 0.0 > e.goal_height)
+        ]
+    return bins
+
+
 def breakdown(episodes: list[Episode]) -> dict[str, dict[str, float | int]]:
     """Per target-height bin: episodes, success rate, and the share of each failure outcome."""
     table: dict[str, dict[str, float | int]] = {}
-    for low, high in zip(HEIGHT_BINS[:-1], HEIGHT_BINS[1:]):
-        rows = [e for e in episodes if low <= e.goal_height < high or (low == 0.0 and e.goal_height < low)]
+    for label, rows in binned(episodes).items():
         n = len(rows)
         entry: dict[str, float | int] = {"episodes": n}
         for outcome in ("success", "untouched", "not lifted", "lifted, missed"):
             entry[outcome] = sum(e.outcome == outcome for e in rows) / n if n else float("nan")
-        table[bin_label(low, high)] = entry
+        table[label] = entry
     return table
+
+
+def demo_episodes(source: str) -> list[Episode]:
+    """The episodes of a demo set, summarised as :func:`episode_of` does (each one a success)."""
+    from herkit.demos import load_minari
+
+    demos = load_minari(source)
+    ag, goals = demos.episodes["achieved_goal"], demos.episodes["desired_goal"]
+    return [episode_of(ag[i, : n + 1], goals[i, 0], bool(demos.success[i])) for i, n in enumerate(demos.lengths)]
+
+
+def demo_table(episodes: list[Episode]) -> dict[str, dict[str, float | int]]:
+    """Per target-height bin: demo episodes, and the share of them in which the object was lifted."""
+    return {
+        label: {
+            "episodes": len(rows),
+            "lifted": sum(e.lifted >= LIFTED for e in rows) / len(rows) if rows else math.nan,
+        }
+        for label, rows in binned(episodes).items()
+    }
 
 
 def run_episodes(policy_path: Path, episodes: int, seed: int) -> list[Episode]:
@@ -100,26 +134,40 @@ def run_episodes(policy_path: Path, episodes: int, seed: int) -> list[Episode]:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("policies", type=Path, nargs="+", help="policy.pt files (herkit export) or run dirs")
-    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument(
+        "sources", nargs="+", help="policy.pt files (herkit export) or run dirs; with --demos, demo sets"
+    )
+    parser.add_argument("--demos", action="store_true", help="the sources are demo sets: what their episodes show")
+    parser.add_argument("--episodes", type=int, default=200, help="episodes per policy")
     parser.add_argument("--seed", type=int, default=7_000_000, help="first episode's reset seed")
-    parser.add_argument("--json", type=Path, default=None)
+    parser.add_argument("--json", type=Path, default=None, help="where to write the tables and every episode")
     args = parser.parse_args()
 
     results = {}
-    for path in args.policies:
-        episodes = run_episodes(path, args.episodes, args.seed)
+    for source in args.sources:
+        if args.demos:
+            episodes = demo_episodes(source)
+            table = demo_table(episodes)
+            print(f"\n{source}: {len(episodes)} demo episodes")
+            print("| target | episodes | share | object lifted 2 cm or more |")
+            print("|---|---|---|---|")
+            for label, e in table.items():
+                print(f"| {label} | {e['episodes']} | {e['episodes'] / len(episodes):.2f} | {e['lifted']:.2f} |")
+            results[source] = {"bins": table, "episodes": [asdict(e) for e in episodes]}
+            continue
+        episodes = run_episodes(Path(source), args.episodes, args.seed)
         table = breakdown(episodes)
         rate = sum(e.success for e in episodes) / len(episodes)
-        print(f"\n{path}: success {rate:.3f} over {len(episodes)} episodes")
+        print(f"\n{source}: success {rate:.3f} over {len(episodes)} episodes")
         print("| target | episodes | success | failed: untouched | not lifted | lifted, missed |")
         print("|---|---|---|---|---|---|")
         for label, e in table.items():
             shares = " | ".join(f"{e[k]:.2f}" for k in ("success", "untouched", "not lifted", "lifted, missed"))
             print(f"| {label} | {e['episodes']} | {shares} |")
-        results[str(path)] = {"success_rate": rate, "bins": table, "episodes": [asdict(e) for e in episodes]}
+        results[source] = {"success_rate": rate, "bins": table, "episodes": [asdict(e) for e in episodes]}
     if args.json:
-        args.json.write_text(json.dumps({"seed": args.seed, "episodes": args.episodes, "policies": results}, indent=1))
+        meta = {"demos": args.demos} if args.demos else {"seed": args.seed, "episodes": args.episodes}
+        args.json.write_text(json.dumps({**meta, "sources": results}, indent=1))
     return 0
 
 

@@ -57,3 +57,11 @@ def test_the_table_is_split_by_target_height_and_shares_are_within_each_bin():
     }
     assert table["25-46 cm up"]["untouched"] == 1.0
     assert table["10-25 cm up"]["episodes"] == 0 and math.isnan(table["10-25 cm up"]["success"])
+
+
+def test_a_demo_table_counts_episodes_and_lifts_per_bin():
+    demos = [bd.Episode(0.0, 0.1, 0.0, True), bd.Episode(0.0, 0.1, 0.03, True), bd.Episode(0.3, 0.3, 0.3, True)]
+    table = bd.demo_table(demos)
+    assert table["on the table"] == {"episodes": 2, "lifted": 0.5}
+    assert table["25-46 cm up"] == {"episodes": 1, "lifted": 1.0}
+    assert table["1-10 cm up"]["episodes"] == 0 and math.isnan(table["1-10 cm up"]["lifted"])
