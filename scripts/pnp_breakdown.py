@@ -140,7 +140,12 @@ def main() -> int:
     parser.add_argument("--demos", action="store_true", help="the sources are demo sets: what their episodes show")
     parser.add_argument("--episodes", type=int, default=200, help="episodes per policy")
     parser.add_argument("--seed", type=int, default=7_000_000, help="first episode's reset seed")
-    parser.add_argument("--json", type=Path, default=None, help="where to write the tables and every episode")
+    parser.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        help="where to write the tables and every episode (added to the file if it has the same settings)",
+    )
     args = parser.parse_args()
 
     results = {}
@@ -167,7 +172,11 @@ def main() -> int:
         results[source] = {"success_rate": rate, "bins": table, "episodes": [asdict(e) for e in episodes]}
     if args.json:
         meta = {"demos": args.demos} if args.demos else {"seed": args.seed, "episodes": args.episodes}
-        args.json.write_text(json.dumps({**meta, "sources": results}, indent=1))
+        if args.json.exists():  # same settings: add these sources to those already there
+            saved = json.loads(args.json.read_text())
+            if {k: saved.get(k) for k in meta} == meta:
+                results = {**saved.get("sources", {}), **results}
+        args.json.write_text(json.dumps({**meta, "sources": dict(sorted(results.items()))}, indent=1))
     return 0
 
 
