@@ -9,10 +9,11 @@ actor, normaliser and env spec, a few hundred KB); with ``--demos`` a teacher's 
 goes too, as demos.tar.xz (a PickAndPlace teacher's 709 episodes: 22 MB of HDF5, 3.4 MB packed).
 
 ``restore`` recreates the finished runs of a results tree as run directories (progress.csv,
-config.json, sweep_run.json, the unpacked demos), so that ``herkit sweep`` on a new machine counts
-them as done and their students find their teachers' demos. Runs that did not reach their target
-epochs are left out: their checkpoints (with the replay buffer) are not in git, and the sweep
-starts them again. A run directory that exists already is never touched.
+config.json, sweep_run.json, the unpacked demos, policy.pt), so that ``herkit sweep`` on a new machine
+counts them as done, their students find their teachers' demos, and a ``demos_record`` student can
+record from its teacher's final policy (the sweep takes policy.pt where the checkpoint is missing).
+Runs that did not reach their target epochs are left out: their checkpoints (with the replay buffer)
+are not in git, and the sweep starts them again. A run directory that exists already is never touched.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from herkit.results import epochs_of
 
 SMALL_FILES = ("progress.csv", "config.json", "sweep_run.json")
 DEMOS_ARCHIVE = "demos.tar.xz"
+POLICY = "policy.pt"  # herkit export of the run's latest checkpoint
 
 
 def run_dirs(root: Path) -> list[Path]:
@@ -49,7 +51,7 @@ def collect(sweep: Path, results: Path, demos: bool) -> None:
             with tarfile.open(dest / DEMOS_ARCHIVE, "w:xz") as tar:
                 tar.add(run / "demos", arcname="demos")
         if (run / "checkpoints" / "latest.pt").is_file():
-            cmd = [*herkit, "export", str(run), "--checkpoint", "latest", "-o", str(dest / "policy.pt")]
+            cmd = [*herkit, "export", str(run), "--checkpoint", "latest", "-o", str(dest / POLICY)]
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         print(f"{run} -> {dest} ({epochs_of(run)[0]} epochs)")
     if (sweep / "sweep.json").is_file():
@@ -67,7 +69,7 @@ def restore(results: Path, sweep: Path) -> None:
             print(f"skip {run}: exists")
             continue
         run.mkdir(parents=True)
-        for name in SMALL_FILES:
+        for name in (*SMALL_FILES, POLICY):
             if (kept / name).is_file():
                 shutil.copy2(kept / name, run / name)
         if (kept / DEMOS_ARCHIVE).is_file():

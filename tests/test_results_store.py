@@ -54,3 +54,40 @@ def test_a_restored_teacher_counts_as_done_for_the_sweep(tmp_path):
     store.restore(tmp_path / "results", tmp_path / "sweep")
     run = SweepRun(env_id="E", variant="teacher", seed=1, out=tmp_path / "sweep/E/teacher/s1", settings={}, target=50)
     assert run.finished() and run.epochs_done() == 50
+
+
+def test_restore_brings_back_the_exported_policy_and_the_sweep_records_from_it(tmp_path, monkeypatch):
+    from herkit import sweep
+    from herkit.sweep import SweepRun
+
+    results, out = tmp_path / "results", tmp_path / "sweep"
+    kept = kept_run(results, "E/teacher/s1", epochs=50, target=50)
+    (kept / "policy.pt").write_bytes(b"exported")
+    store.restore(results, out)
+    teacher_dir = out / "E/teacher/s1"
+    assert (teacher_dir / "policy.pt").read_bytes() == b"exported"
+
+    commands = []
+    monkeypatch.setattr(sweep.subprocess, "run", lambda cmd, **kw: commands.append(cmd) or Completed(0))
+    teacher = SweepRun("E", "teacher", 1, teacher_dir, {}, target=50)
+
+    def record(which):
+        dataset = str(tmp_path / f"student-{which}" / f"demos-{which}-5")
+        student = SweepRun("E", "student", 1, tmp_path / "student", {"dataset": dataset}, target=20, teacher=teacher)
+        student.record = (5, which)
+        assert sweep._record_demos(student, None) is None
+        return commands[-1]
+
+    cmd = record("latest")  # no checkpoint (not in git): the restored export of the latest one
+    assert cmd[cmd.index("record") + 1] == str(teacher_dir / "policy.pt")
+    cmd = record("best")  # the export is of latest, not of best: the run dir, whose error says what is missing
+    assert cmd[cmd.index("record") + 1] == str(teacher_dir)
+    (teacher_dir / "checkpoints").mkdir()
+    (teacher_dir / "checkpoints" / "latest.pt").write_bytes(b"")
+    cmd = record("latest")  # a teacher with its checkpoint records from it, as before
+    assert cmd[cmd.index("record") + 1] == str(teacher_dir)
+
+
+class Completed:
+    def __init__(self, returncode: int) -> None:
+        self.returncode = returncode

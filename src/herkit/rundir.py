@@ -9,6 +9,8 @@
       tb/              TensorBoard event files
       demos/           --record-demos: the run's successful test episodes (a Minari dataset)
       checkpoints/     latest.pt (+ buffer-*.npz), best.pt, *.prev.pt, manifest.json; rankR/ for rank R > 0
+      policy.pt        in a run restored from a results tree (scripts/results_store.py): the
+                       `herkit export` of its latest checkpoint, which is not kept there
       .lock            held (flock) by the process training the run, so that no second one writes
                        into it; the kernel drops it when that process ends, however it ends
 
@@ -74,6 +76,10 @@ class RunDir:
 
     def has_checkpoint(self) -> bool:
         return self.latest().exists()
+
+    @property
+    def exported_policy(self) -> Path:
+        return self.path / "policy.pt"
 
     @contextmanager
     def lock(self) -> Iterator[None]:

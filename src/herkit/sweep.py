@@ -281,7 +281,11 @@ def _record_demos(run: SweepRun, log: Any) -> str | None:
     if target.exists():
         return None
     episodes, which = run.record
-    cmd = [sys.executable, "-m", "herkit", "demos", "record", str(run.teacher.out), "--episodes", str(episodes),
+    source = RunDir(run.teacher.out)
+    policy: Path = source.path
+    if which == "latest" and not source.has_checkpoint() and source.exported_policy.exists():
+        policy = source.exported_policy  # a teacher restored from a results tree: its latest policy, exported
+    cmd = [sys.executable, "-m", "herkit", "demos", "record", str(policy), "--episodes", str(episodes),
            "--checkpoint", which, "-o", str(target)]  # fmt: skip
     done = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env={**os.environ})
     return None if done.returncode == 0 else f"recording {episodes} demos from {run.teacher.name} failed"
