@@ -26,10 +26,10 @@ import tarfile
 from pathlib import Path
 
 from herkit.results import epochs_of
+from herkit.rundir import EXPORTED_POLICY as POLICY  # the name the sweep looks for in a restored run
 
 SMALL_FILES = ("progress.csv", "config.json", "sweep_run.json")
 DEMOS_ARCHIVE = "demos.tar.xz"
-POLICY = "policy.pt"  # herkit export of the run's latest checkpoint
 
 
 def run_dirs(root: Path) -> list[Path]:

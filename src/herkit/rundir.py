@@ -39,6 +39,7 @@ from herkit.files import atomic_write_text
 from herkit.spec import EnvSpec
 
 CHECKPOINTS = "checkpoints"
+EXPORTED_POLICY = "policy.pt"  # a restored run's `herkit export` of its latest checkpoint
 LOCK = ".lock"
 
 
@@ -79,7 +80,7 @@ class RunDir:
 
     @property
     def exported_policy(self) -> Path:
-        return self.path / "policy.pt"
+        return self.path / EXPORTED_POLICY
 
     @contextmanager
     def lock(self) -> Iterator[None]:
