@@ -1,12 +1,15 @@
 """Keep a sweep's finished runs in git, and bring them back on a fresh machine.
 
-    python scripts/results_store.py collect runs/sweeps/paper docs/results/paper [--demos]
+    python scripts/results_store.py collect runs/sweeps/paper docs/results/paper [--demos] [--run KEY ...]
     python scripts/results_store.py restore docs/results/paper runs/sweeps/paper
 
 ``collect`` copies each run's small files (progress.csv, config.json, sweep_run.json, the summary of
 its demo sets) into the results tree and exports its latest policy as policy.pt (``herkit export``:
 actor, normaliser and env spec, a few hundred KB); with ``--demos`` a teacher's recorded demo set
 goes too, as demos.tar.xz (a PickAndPlace teacher's 709 episodes: 22 MB of HDF5, 3.4 MB packed).
+``--run ENV/VARIANT/sSEED`` collects only those runs (the one that just finished), leaving the rest of
+the results tree as it is. The sweep's status file, sweep.json, is merged run by run into the results
+tree's: a sweep started for seed 2 alone knows nothing of seed 1, and must not erase its entries.
 
 ``restore`` recreates the finished runs of a results tree as run directories (progress.csv,
 config.json, sweep_run.json, the unpacked demos, policy.pt), so that ``herkit sweep`` on a new machine
@@ -19,6 +22,7 @@ are not in git, and the sweep starts them again. A run directory that exists alr
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import subprocess
 import sys
@@ -37,9 +41,26 @@ def run_dirs(root: Path) -> list[Path]:
     return sorted(p.parent for p in root.rglob("progress.csv"))
 
 
-def collect(sweep: Path, results: Path, demos: bool) -> None:
+def merge_sweep_status(sweep_json: Path, results_json: Path, keys: list[str] | None) -> int:
+    """Copy the entries of ``keys`` (all if None) from a sweep's sweep.json into the results tree's,
+    keeping the entries it has of other runs. Returns how many entries were copied."""
+    ours = json.loads(sweep_json.read_text())
+    merged = json.loads(results_json.read_text()) if results_json.is_file() else {"spec": ours.get("spec"), "runs": {}}
+    taken = {k: v for k, v in ours.get("runs", {}).items() if keys is None or k in keys}
+    merged.setdefault("runs", {}).update(taken)
+    results_json.write_text(json.dumps(merged, indent=1) + "\n")
+    return len(taken)
+
+
+def collect(sweep: Path, results: Path, demos: bool, keys: list[str] | None = None) -> None:
     herkit = [sys.executable, "-m", "herkit"]
-    for run in run_dirs(sweep):
+    runs = run_dirs(sweep)
+    if keys is not None:
+        missing = sorted(set(keys) - {run.relative_to(sweep).as_posix() for run in runs})
+        if missing:
+            raise SystemExit(f"error: no run {', '.join(missing)} under {sweep} (keys are ENV/VARIANT/sSEED)")
+        runs = [run for run in runs if run.relative_to(sweep).as_posix() in keys]
+    for run in runs:
         dest = results / run.relative_to(sweep)
         dest.mkdir(parents=True, exist_ok=True)
         for name in SMALL_FILES:
@@ -55,7 +76,7 @@ def collect(sweep: Path, results: Path, demos: bool) -> None:
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         print(f"{run} -> {dest} ({epochs_of(run)[0]} epochs)")
     if (sweep / "sweep.json").is_file():
-        shutil.copy2(sweep / "sweep.json", results / "sweep.json")
+        merge_sweep_status(sweep / "sweep.json", results / "sweep.json", keys)
 
 
 def restore(results: Path, sweep: Path) -> None:
@@ -85,12 +106,13 @@ def main(argv: list[str] | None = None) -> int:
     c.add_argument("sweep", type=Path)
     c.add_argument("results", type=Path)
     c.add_argument("--demos", action="store_true", help="also pack each teacher's demo set (demos.tar.xz)")
+    c.add_argument("--run", action="append", metavar="KEY", help="only this run, ENV/VARIANT/sSEED (repeatable)")
     r = sub.add_parser("restore", help="recreate a results tree's finished runs as run directories")
     r.add_argument("results", type=Path)
     r.add_argument("sweep", type=Path)
     args = parser.parse_args(argv)
     if args.command == "collect":
-        collect(args.sweep, args.results, args.demos)
+        collect(args.sweep, args.results, args.demos, args.run)
     else:
         restore(args.results, args.sweep)
     return 0

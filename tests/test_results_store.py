@@ -5,6 +5,8 @@ import json
 import tarfile
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("results_store", ROOT / "scripts" / "results_store.py")
 assert spec and spec.loader
@@ -91,3 +93,27 @@ def test_restore_brings_back_the_exported_policy_and_the_sweep_records_from_it(t
 class Completed:
     def __init__(self, returncode: int) -> None:
         self.returncode = returncode
+
+
+def test_collect_of_one_run_merges_its_sweep_status_and_keeps_the_other_runs(tmp_path):
+    sweep, results = tmp_path / "sweep", tmp_path / "results"
+    kept_run(sweep, "E/teacher/s2", epochs=3, target=3)
+    kept_run(sweep, "E/student/s2", epochs=2, target=3)
+    status = {"spec": "x.toml", "runs": {"E/teacher/s2": {"state": "done"}, "E/student/s2": {"state": "running"}}}
+    (sweep / "sweep.json").write_text(json.dumps(status))
+    results.mkdir()
+    earlier = {"spec": "x.toml", "runs": {"E/teacher/s1": {"state": "done"}, "E/teacher/s2": {"state": "queued"}}}
+    (results / "sweep.json").write_text(json.dumps(earlier))
+
+    store.collect(sweep, results, demos=False, keys=["E/teacher/s2"])
+
+    assert (results / "E/teacher/s2/progress.csv").read_text() == (sweep / "E/teacher/s2/progress.csv").read_text()
+    assert not (results / "E/student/s2").exists()
+    merged = json.loads((results / "sweep.json").read_text())["runs"]
+    assert merged == {"E/teacher/s1": {"state": "done"}, "E/teacher/s2": {"state": "done"}}
+
+
+def test_collect_names_a_run_that_is_not_there(tmp_path):
+    kept_run(tmp_path / "sweep", "E/teacher/s1", epochs=1, target=1)
+    with pytest.raises(SystemExit, match="E/teacher/s9"):
+        store.collect(tmp_path / "sweep", tmp_path / "results", demos=False, keys=["E/teacher/s9"])
