@@ -421,3 +421,18 @@ def test_a_training_stopped_by_a_signal_is_interrupted_not_failed_and_its_studen
         assert "not finite" in teacher.message
     summary = json.loads((tmp_path / "out" / "sweep.json").read_text())["runs"]
     assert summary[teacher.name]["state"] == state
+
+
+def test_the_summary_of_a_sweep_of_one_seed_keeps_the_other_seeds_entries(tmp_path):
+    body = '[sweep]\nenvs = ["FetchReach-v4"]\nseeds = [1, 2]\n' + QUICK_DEFAULTS + '[variants.td3]\nalgo = "td3"\n'
+    spec, out = spec_file(tmp_path, body), tmp_path / "out"
+    out.mkdir()
+    earlier = {"FetchReach-v4/td3/s1": {"state": "done"}, "FetchReach-v4/td3/s2": {"state": "interrupted"}}
+    (out / "sweep.json").write_text(json.dumps({"spec": "spec.toml", "runs": earlier}))
+    s = sweep.load(spec, out, jobs=1, log=lambda line: None, seeds=[2])
+    s.runs[0].state, s.runs[0].message = "done", ""
+    sweep._write_summary(s)
+    runs = json.loads((out / "sweep.json").read_text())["runs"]
+    assert runs["FetchReach-v4/td3/s1"] == {"state": "done"}  # not this invocation's: kept as it was
+    assert runs["FetchReach-v4/td3/s2"]["state"] == "done" and runs["FetchReach-v4/td3/s2"]["seed"] == 2
+    assert runs["FetchReach-v4/td3/s2"]["spec"] == str(spec)

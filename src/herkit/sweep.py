@@ -418,8 +418,17 @@ def _schedule(sweep: Sweep, cores: int, poll_s: float) -> None:
 
 
 def _write_summary(sweep: Sweep) -> None:
+    """sweep.json: the state of every run of this sweep directory. Runs of this invocation replace their
+    entries; those of earlier ones that this one did not select (other seeds with ``--seeds``, another
+    spec with the same ``out``) are kept as they were."""
+    path = sweep.out / "sweep.json"
+    try:
+        earlier = json.loads(path.read_text())["runs"] if path.is_file() else {}
+    except (OSError, ValueError, KeyError, TypeError):
+        earlier = {}  # unreadable: rewritten from this invocation's runs alone
     summary = {
         r.name: {
+            "spec": str(sweep.spec_path),
             "env_id": r.env_id,
             "variant": r.variant,
             "seed": r.seed,
@@ -433,5 +442,6 @@ def _write_summary(sweep: Sweep) -> None:
         }
         for r in sweep.runs
     }
+    kept = {name: entry for name, entry in earlier.items() if name not in summary and isinstance(entry, dict)}
     sweep.out.mkdir(parents=True, exist_ok=True)
-    (sweep.out / "sweep.json").write_text(json.dumps({"spec": str(sweep.spec_path), "runs": summary}, indent=1))
+    path.write_text(json.dumps({"spec": str(sweep.spec_path), "runs": {**kept, **summary}}, indent=1))
