@@ -30,7 +30,8 @@ import tarfile
 from pathlib import Path
 
 from herkit.results import epochs_of
-from herkit.rundir import EXPORTED_POLICY as POLICY  # the name the sweep looks for in a restored run
+from herkit.rundir import EXPORTED_POLICY as POLICY
+from herkit.sweep import merge_summary  # the name the sweep looks for in a restored run
 
 SMALL_FILES = ("progress.csv", "config.json", "sweep_run.json")
 DEMOS_ARCHIVE = "demos.tar.xz"
@@ -41,26 +42,15 @@ def run_dirs(root: Path) -> list[Path]:
     return sorted(p.parent for p in root.rglob("progress.csv"))
 
 
-def merge_sweep_status(sweep_json: Path, results_json: Path, keys: list[str] | None) -> int:
-    """Copy the entries of ``keys`` (all if None) from a sweep's sweep.json into the results tree's,
-    keeping the entries it has of other runs. Returns how many entries were copied."""
-    ours = json.loads(sweep_json.read_text())
-    merged = json.loads(results_json.read_text()) if results_json.is_file() else {"spec": ours.get("spec"), "runs": {}}
-    taken = {k: v for k, v in ours.get("runs", {}).items() if keys is None or k in keys}
-    merged.setdefault("runs", {}).update(taken)
-    results_json.write_text(json.dumps(merged, indent=1) + "\n")
-    return len(taken)
-
-
 def collect(sweep: Path, results: Path, demos: bool, keys: list[str] | None = None) -> None:
     herkit = [sys.executable, "-m", "herkit"]
-    runs = run_dirs(sweep)
+    runs = {run.relative_to(sweep).as_posix(): run for run in run_dirs(sweep)}
     if keys is not None:
-        missing = sorted(set(keys) - {run.relative_to(sweep).as_posix() for run in runs})
+        missing = sorted(set(keys) - set(runs))
         if missing:
             raise SystemExit(f"error: no run {', '.join(missing)} under {sweep} (keys are ENV/VARIANT/sSEED)")
-        runs = [run for run in runs if run.relative_to(sweep).as_posix() in keys]
-    for run in runs:
+        runs = {key: runs[key] for key in keys}
+    for run in runs.values():
         dest = results / run.relative_to(sweep)
         dest.mkdir(parents=True, exist_ok=True)
         for name in SMALL_FILES:
@@ -75,8 +65,10 @@ def collect(sweep: Path, results: Path, demos: bool, keys: list[str] | None = No
             cmd = [*herkit, "export", str(run), "--checkpoint", "latest", "-o", str(dest / POLICY)]
             subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
         print(f"{run} -> {dest} ({epochs_of(run)[0]} epochs)")
-    if (sweep / "sweep.json").is_file():
-        merge_sweep_status(sweep / "sweep.json", results / "sweep.json", keys)
+    if (sweep / "sweep.json").is_file():  # its entries of these runs, into the results tree's summary
+        ours = json.loads((sweep / "sweep.json").read_text())
+        taken = {key: entry for key, entry in ours["runs"].items() if keys is None or key in keys}
+        merge_summary(results / "sweep.json", taken, ours.get("spec"))
 
 
 def restore(results: Path, sweep: Path) -> None:

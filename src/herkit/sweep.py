@@ -417,15 +417,20 @@ def _schedule(sweep: Sweep, cores: int, poll_s: float) -> None:
         time.sleep(poll_s)
 
 
-def _write_summary(sweep: Sweep) -> None:
-    """sweep.json: the state of every run of this sweep directory. Runs of this invocation replace their
-    entries; those of earlier ones that this one did not select (other seeds with ``--seeds``, another
-    spec with the same ``out``) are kept as they were."""
-    path = sweep.out / "sweep.json"
+def merge_summary(path: Path, runs: dict[str, Any], spec: str | None) -> None:
+    """Write ``runs`` into the sweep summary at ``path``: their entries replace those of the same name,
+    the entries of other runs (other seeds with ``--seeds``, another spec with the same ``out``, seed 1
+    in a results tree that a seed-2 sweep is collected into) stay as they were."""
     try:
         earlier = json.loads(path.read_text())["runs"] if path.is_file() else {}
     except (OSError, ValueError, KeyError, TypeError):
-        earlier = {}  # unreadable: rewritten from this invocation's runs alone
+        earlier = {}  # unreadable: rewritten from these runs alone
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({"spec": spec, "runs": {**earlier, **runs}}, indent=1) + "\n")
+
+
+def _write_summary(sweep: Sweep) -> None:
+    """sweep.json: the state of every run of this sweep directory (see merge_summary)."""
     summary = {
         r.name: {
             "spec": str(sweep.spec_path),
@@ -442,6 +447,4 @@ def _write_summary(sweep: Sweep) -> None:
         }
         for r in sweep.runs
     }
-    kept = {name: entry for name, entry in earlier.items() if name not in summary and isinstance(entry, dict)}
-    sweep.out.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps({"spec": str(sweep.spec_path), "runs": {**kept, **summary}}, indent=1))
+    merge_summary(sweep.out / "sweep.json", summary, str(sweep.spec_path))
