@@ -100,6 +100,30 @@ def test_plot_file_and_data(tmp_path):
     assert loss["FetchSlide-v4"]["TD3+HER (1 worker)"].center == [0.1, 0.1]
 
 
+def test_plot_per_seed_lines_and_no_band(tmp_path):
+    fake_run(tmp_path, "FetchPush-v4", "td3", 1, [0.2, 0.6, 1.0])
+    fake_run(tmp_path, "FetchPush-v4", "td3", 2, [0.0, 0.4, 0.8])
+    fake_run(tmp_path, "FetchPush-v4", "ddpg", 1, [0.1, 0.2, 0.3])
+    runs = results.find_runs([tmp_path])
+    none = results.curves(runs, band="none")["FetchPush-v4"]["TD3+HER (1 worker)"]
+    assert np.allclose(none.center, [0.1, 0.5, 0.9]) and none.low == none.center == none.high
+    fig = results.figure(results.curves(runs, band="none"), "test/success_rate", "epoch", "none", per_seed=True)
+    ax = fig.axes[0]
+    lines = [(line.get_label(), list(line.get_ydata())) for line in ax.lines]
+    # per variant: its mean (labelled), then each of its seeds (a one-seed variant: the mean only)
+    assert lines[0] == ("DDPG+HER (1 worker) (n=1)", [0.1, 0.2, 0.3])
+    assert lines[1][0] == "TD3+HER (1 worker) (n=2)" and np.allclose(lines[1][1], [0.1, 0.5, 0.9])
+    assert [y for _, y in lines[2:]] == [[0.2, 0.6, 1.0], [0.0, 0.4, 0.8]]
+    assert ax.lines[2].get_color() == ax.lines[1].get_color() != ax.lines[0].get_color()
+    assert not ax.collections  # no band drawn
+    assert "mean; thin: each seed" in ax.get_ylabel()
+    banded = results.figure(results.curves(runs), "test/success_rate", "epoch", "ci").axes[0]
+    assert len(banded.lines) == 2 and len(banded.collections) == 1  # the two-seed variant's band
+    out = tmp_path / "fig.svg"
+    assert main(["plot", str(tmp_path), "-o", str(out), "--band", "none", "--per-seed"]) == 0
+    assert out.read_text().count("<svg") == 1
+
+
 def test_plot_errors(tmp_path, capsys):
     fake_run(tmp_path, "FetchPush-v4", "td3", 1, [0.2])
     fake_run(tmp_path, "FetchSlide-v4", "td3", 1, [0.2])

@@ -132,13 +132,20 @@ def build_parser() -> argparse.ArgumentParser:
         "plot",
         help="learning curves of runs or a sweep",
         description="Test success (or any progress.csv column) per variant: mean with a 95% "
-        "confidence band across seeds (or median and IQR), one panel per env.",
+        "confidence band across seeds (or median and IQR), one panel per env. With 2-3 seeds a 95% "
+        "t-interval spans most of [0, 1]: --per-seed (with --band none) shows the seeds themselves.",
     )
     pl.add_argument("paths", nargs="+", metavar="RUNS_OR_SWEEP", help="run directories, sweep directories or trees")
     pl.add_argument("-o", "--out", required=True, help="figure file: .png, .svg or .pdf")
     pl.add_argument("--x", choices=("epoch", "env_steps", "wall"), default="epoch", help="x axis (default epoch)")
     pl.add_argument("--metric", default="test/success_rate", help="progress.csv column (default test/success_rate)")
-    pl.add_argument("--band", choices=("ci", "iqr"), default="ci", help="ci: mean and 95%% CI; iqr: median and IQR")
+    pl.add_argument(
+        "--band",
+        choices=("ci", "iqr", "none"),
+        default="ci",
+        help="ci: mean and 95%% CI; iqr: median and IQR; none: the mean line only",
+    )
+    pl.add_argument("--per-seed", action="store_true", help="also draw each seed's curve as a thin line")
     pl.add_argument("--facet", action="store_true", help="one panel per env (needed when runs span envs)")
 
     rp = sub.add_parser("report", help="a table per env: final success, epochs to 50%%/90%%, AUC, wall time")
@@ -369,7 +376,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
     runs = results.find_runs(args.paths)
     data = results.curves(runs, args.metric, args.x, args.band, args.facet)
-    out = results.plot(data, Path(args.out), args.metric, args.x, args.band)
+    out = results.plot(data, Path(args.out), args.metric, args.x, args.band, args.per_seed)
     groups = ", ".join(f"{env}: {v} (n={c.seeds})" for env, vs in data.items() for v, c in vs.items())
     print(f"wrote {out} ({groups})")
     return 0

@@ -128,6 +128,10 @@ class Curve:
     per_seed: list[list[float]] = field(default_factory=list)
 
 
+BANDS = ("ci", "iqr", "none")
+BAND_TEXT = {"ci": "mean, 95% CI", "iqr": "median, IQR", "none": "mean"}
+
+
 def is_rate(metric: str) -> bool:
     """Columns that hold a fraction in [0, 1] (success rates, the Q-filter pass share)."""
     return metric.endswith("success_rate") or metric == "demo/q_filter_pass"
@@ -136,8 +140,9 @@ def is_rate(metric: str) -> bool:
 def aggregate(values: np.ndarray, band: str, rate: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Per column of ``values`` (seeds x points): center and band, ignoring NaN (seeds that stopped early).
 
-    ``rate``: the values are fractions, so the band is clipped to [0, 1] (a t-interval over few seeds
-    runs past what a rate can be)."""
+    ``band``: ``ci`` (mean, Student-t 95% interval), ``iqr`` (median, interquartile range) or ``none``
+    (mean; low and high are the mean). ``rate``: the values are fractions, so the band is clipped to
+    [0, 1] (a t-interval over few seeds runs past what a rate can be)."""
     stats = []
     for column in values.T:
         col = column[np.isfinite(column)]
@@ -146,6 +151,9 @@ def aggregate(values: np.ndarray, band: str, rate: bool = False) -> tuple[np.nda
         elif band == "iqr":
             q25, q50, q75 = np.percentile(col, [25, 50, 75])
             stats.append((float(q50), float(q25), float(q75)))
+        elif band == "none":
+            mean = float(col.mean())
+            stats.append((mean, mean, mean))
         else:
             mean = float(col.mean())
             half = t95(col.size - 1) * float(col.std(ddof=1)) / math.sqrt(col.size) if col.size > 1 else 0.0
@@ -163,8 +171,8 @@ def curves(
     x_column = {"epoch": "epoch", "env_steps": "env_steps", "wall": "wall_s"}.get(x)
     if x_column is None:
         raise ResultsError(f"--x must be epoch, env_steps or wall, got {x!r}")
-    if band not in ("ci", "iqr"):
-        raise ResultsError(f"band must be ci or iqr, got {band!r}")
+    if band not in BANDS:
+        raise ResultsError(f"band must be {', '.join(BANDS)}, got {band!r}")
     envs = sorted({r.env_id for r in runs})
     if len(envs) > 1 and not facet:
         raise ResultsError(f"runs of different envs ({', '.join(envs)}) in one plot; pass --facet for a panel per env")
@@ -199,10 +207,23 @@ def plot(
     metric: str = "test/success_rate",
     x: str = "epoch",
     band: str = "ci",
+    per_seed: bool = False,
 ) -> Path:
     """Draw one panel per env, a line and band per variant; save as .png, .svg or .pdf."""
     if out.suffix not in (".png", ".svg", ".pdf"):
         raise ResultsError(f"figure must be .png, .svg or .pdf, got {out.name}")
+    import matplotlib.pyplot as plt
+
+    fig = figure(data, metric, x, band, per_seed)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return out
+
+
+def figure(data: dict[str, dict[str, Curve]], metric: str, x: str, band: str, per_seed: bool = False):
+    """The matplotlib figure ``plot`` saves: per variant its center line (first, with the legend label),
+    its band unless ``band`` is ``none``, and with ``per_seed`` each seed's curve as a thin line."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -211,12 +232,15 @@ def plot(
     envs = list(data)
     fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 3.8), squeeze=False)
     xlabel = {"epoch": "epoch", "env_steps": "env steps", "wall": "wall time (s)"}[x]
-    band_text = "mean, 95% CI" if band == "ci" else "median, IQR"
+    band_text = BAND_TEXT[band] + ("; thin: each seed" if per_seed else "")
     for ax, env in zip(axes[0], envs, strict=True):
         for variant, c in data[env].items():
-            line = ax.plot(c.x, c.center, label=f"{variant} (n={c.seeds})")[0]
-            if c.seeds > 1:
+            line = ax.plot(c.x, c.center, label=f"{variant} (n={c.seeds})", linewidth=1.8 if per_seed else 1.5)[0]
+            if c.seeds > 1 and band != "none":
                 ax.fill_between(c.x, c.low, c.high, color=line.get_color(), alpha=0.2, linewidth=0)
+            if per_seed and c.seeds > 1:
+                for values in c.per_seed:
+                    ax.plot(c.x, values, color=line.get_color(), alpha=0.45, linewidth=0.7)
         ax.set_title(env)
         if x == "epoch":
             from matplotlib.ticker import MaxNLocator
@@ -233,10 +257,7 @@ def plot(
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return fig
 
 
 @dataclass(frozen=True)
