@@ -30,8 +30,8 @@ import tarfile
 from pathlib import Path
 
 from herkit.results import epochs_of
-from herkit.rundir import EXPORTED_POLICY as POLICY
-from herkit.sweep import merge_summary  # the name the sweep looks for in a restored run
+from herkit.rundir import EXPORTED_POLICY as POLICY  # the name the sweep looks for in a restored run
+from herkit.sweep import merge_summary
 
 SMALL_FILES = ("progress.csv", "config.json", "sweep_run.json")
 DEMOS_ARCHIVE = "demos.tar.xz"

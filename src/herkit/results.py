@@ -151,12 +151,10 @@ def aggregate(values: np.ndarray, band: str, rate: bool = False) -> tuple[np.nda
         elif band == "iqr":
             q25, q50, q75 = np.percentile(col, [25, 50, 75])
             stats.append((float(q50), float(q25), float(q75)))
-        elif band == "none":
+        else:  # ci, or none: the mean with no spread
             mean = float(col.mean())
-            stats.append((mean, mean, mean))
-        else:
-            mean = float(col.mean())
-            half = t95(col.size - 1) * float(col.std(ddof=1)) / math.sqrt(col.size) if col.size > 1 else 0.0
+            spread = band == "ci" and col.size > 1
+            half = t95(col.size - 1) * float(col.std(ddof=1)) / math.sqrt(col.size) if spread else 0.0
             stats.append((mean, mean - half, mean + half))
     center, low, high = (np.asarray(v) for v in zip(*stats, strict=True))
     if rate:
