@@ -20,13 +20,13 @@ not within the 5 cm success radius at the end).
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+from episode_tracks import demo_tracks, policy_tracks, save_json
 
 # Target heights above the object's resting height, in metres: on the table, low, middle, high.
 HEIGHT_BINS = (0.0, 0.01, 0.10, 0.25, 0.46)
@@ -91,11 +91,7 @@ def breakdown(episodes: list[Episode]) -> dict[str, dict[str, float | int]]:
 
 def demo_episodes(source: str) -> list[Episode]:
     """The episodes of a demo set, summarised as :func:`episode_of` does (each one a success)."""
-    from herkit.demos import load_minari
-
-    demos = load_minari(source)
-    ag, goals = demos.episodes["achieved_goal"], demos.episodes["desired_goal"]
-    return [episode_of(ag[i, : n + 1], goals[i, 0], bool(demos.success[i])) for i, n in enumerate(demos.lengths)]
+    return [episode_of(*t) for t in demo_tracks(source)]
 
 
 def demo_table(episodes: list[Episode]) -> dict[str, dict[str, float | int]]:
@@ -110,26 +106,7 @@ def demo_table(episodes: list[Episode]) -> dict[str, dict[str, float | int]]:
 
 
 def run_episodes(policy_path: Path, episodes: int, seed: int) -> list[Episode]:
-    from herkit import load_policy
-    from herkit.envs import make_env
-
-    policy = load_policy(policy_path)
-    env = make_env(policy.env_id, policy.spec.env_kwargs)
-    out = []
-    try:
-        for i in range(episodes):
-            obs, _ = env.reset(seed=seed + i)
-            track, goal, success = [obs["achieved_goal"].copy()], obs["desired_goal"].copy(), False
-            for _ in range(policy.spec.horizon):
-                obs, _, terminated, truncated, info = env.step(policy(obs))
-                track.append(obs["achieved_goal"].copy())
-                success = bool(info["is_success"])
-                if terminated or truncated:
-                    break
-            out.append(episode_of(np.array(track), goal, success))
-    finally:
-        env.close()
-    return out
+    return [episode_of(*t) for t in policy_tracks(policy_path, episodes, seed)]
 
 
 def main() -> int:
@@ -172,11 +149,7 @@ def main() -> int:
         results[source] = {"success_rate": rate, "bins": table, "episodes": [asdict(e) for e in episodes]}
     if args.json:
         meta = {"demos": args.demos} if args.demos else {"seed": args.seed, "episodes": args.episodes}
-        if args.json.exists():  # same settings: add these sources to those already there
-            saved = json.loads(args.json.read_text())
-            if {k: saved.get(k) for k in meta} == meta:
-                results = {**saved.get("sources", {}), **results}
-        args.json.write_text(json.dumps({**meta, "sources": dict(sorted(results.items()))}, indent=1))
+        save_json(args.json, meta, results)
     return 0
 
 

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))  # the script imports episode_tracks beside it
 spec = importlib.util.spec_from_file_location("pnp_breakdown", ROOT / "scripts" / "pnp_breakdown.py")
 assert spec and spec.loader
 bd = importlib.util.module_from_spec(spec)

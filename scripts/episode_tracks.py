@@ -1,0 +1,57 @@
+"""What the breakdown scripts (pnp_breakdown.py, slide_breakdown.py) share: the object's track in each
+deterministic episode of an exported policy or of a demo set, and their JSON file.
+
+A track is the achieved goal (the object's position) at every step, the first row the start; each
+episode comes as ``(track, goal, success)``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+Tracked = tuple[np.ndarray, np.ndarray, bool]
+
+
+def policy_tracks(policy_path: Path, episodes: int, seed: int) -> Iterator[Tracked]:
+    """Deterministic episodes of a policy (``herkit export`` file or run dir), reset seeds seed + i."""
+    from herkit import load_policy
+    from herkit.envs import make_env
+
+    policy = load_policy(policy_path)
+    env = make_env(policy.env_id, policy.spec.env_kwargs)
+    try:
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed + i)
+            track, goal, success = [obs["achieved_goal"].copy()], obs["desired_goal"].copy(), False
+            for _ in range(policy.spec.horizon):
+                obs, _, terminated, truncated, info = env.step(policy(obs))
+                track.append(obs["achieved_goal"].copy())
+                success = bool(info["is_success"])
+                if terminated or truncated:
+                    break
+            yield np.array(track), goal, success
+    finally:
+        env.close()
+
+
+def demo_tracks(source: str) -> Iterator[Tracked]:
+    """The episodes of a demo set (a Minari dataset, as ``herkit train --demos`` takes it)."""
+    from herkit.demos import load_minari
+
+    demos = load_minari(source)
+    ag, goals = demos.episodes["achieved_goal"], demos.episodes["desired_goal"]
+    for i, n in enumerate(demos.lengths):
+        yield ag[i, : n + 1], goals[i, 0], bool(demos.success[i])
+
+
+def save_json(path: Path, meta: dict, results: dict) -> None:
+    """Write ``{**meta, "sources": results}``; a file with the same meta keeps its other sources."""
+    if path.exists():
+        saved = json.loads(path.read_text())
+        if {k: saved.get(k) for k in meta} == meta:
+            results = {**saved.get("sources", {}), **results}
+    path.write_text(json.dumps({**meta, "sources": dict(sorted(results.items()))}, indent=1))
