@@ -4,6 +4,13 @@ each ``policy.pt``, deterministic episodes on fresh seeds, beside the last test 
 
     .venv/bin/python scripts/evaluate_results.py docs/results/paper --episodes 100 \\
         --json docs/results/paper/evaluation.json
+
+With ``--merge`` the JSON file keeps its other runs: evaluate one new run and add it (or replace its
+old entry) without replaying every policy again. Runs are then named relative to the JSON file's
+directory, so that the names match however deep ``root`` is:
+
+    .venv/bin/python scripts/evaluate_results.py docs/results/paper/FetchSlide-v4/TD3-HER/s2 \\
+        --episodes 100 --json docs/results/paper/evaluation.json --merge
 """
 
 from __future__ import annotations
@@ -26,13 +33,52 @@ def last_test_success(progress: Path) -> tuple[int, float] | None:
     return int(rows[-1]["epoch"]), float(rows[-1]["test/success_rate"])
 
 
+def merge_runs(saved: dict, new: dict) -> dict:
+    """``new`` with the runs of ``saved`` that ``new`` does not name, sorted by path part by part.
+
+    Both must come from the same number of episodes and the same seed: mixing them would make one
+    file's rates incomparable, so that is a ValueError, not a silent overwrite."""
+    meta = ("episodes", "seed")
+    if {k: saved.get(k) for k in meta} != {k: new[k] for k in meta}:
+        raise ValueError(
+            f"{' and '.join(f'{k} {saved.get(k)}' for k in meta)} in the file, "
+            f"{' and '.join(f'{k} {new[k]}' for k in meta)} now; evaluate all runs again without --merge"
+        )
+    names = {r["run"] for r in new["runs"]}
+    runs = [r for r in saved["runs"] if r["run"] not in names] + list(new["runs"])
+    return {**new, "runs": sorted(runs, key=lambda r: r["run"].split("/"))}
+
+
+def run_name(run: Path, root: Path, json_path: Path | None, merge: bool) -> str:
+    """The run's name in the table: relative to ``root``, or to the JSON file's directory if merging."""
+    base = json_path.resolve().parent if merge and json_path else root.resolve()
+    try:
+        return run.resolve().relative_to(base).as_posix()
+    except ValueError:
+        raise ValueError(f"{run} is not under {base}, where {json_path} names its runs") from None
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("root", type=Path, help="a directory holding RUN/policy.pt files (searched recursively)")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=20261214, help="evaluation seed (salted apart from training)")
     parser.add_argument("--json", type=Path, default=None, help="where to write the results")
+    parser.add_argument(
+        "--merge",
+        action="store_true",
+        help="keep the other runs already in --json (same episodes and seed); runs named relative to its directory",
+    )
     args = parser.parse_args()
+    if args.merge and args.json is None:
+        parser.error("--merge needs --json")
+    saved = json.loads(args.json.read_text()) if args.merge and args.json.exists() else None
+    if saved is not None:
+        try:
+            merge_runs(saved, {"episodes": args.episodes, "seed": args.seed, "runs": []})
+        except ValueError as e:
+            print(f"error: {args.json}: {e}", file=sys.stderr)
+            return 2
 
     from herkit import load_policy
     from herkit.evaluate import evaluate
@@ -41,16 +87,21 @@ def main() -> int:
     if not policies:
         print(f"no policy.pt under {args.root}", file=sys.stderr)
         return 2
+    try:
+        names = [run_name(path.parent, args.root, args.json, args.merge) for path in policies]
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     results = []
     print(f"| run | epoch | test success in training | evaluated ({args.episodes} episodes) | 95% CI | s |")
     print("|---|---|---|---|---|---|")
-    for path in policies:
+    for path, name in zip(policies, names):
         run = path.parent
         start = time.perf_counter()
         r = evaluate(load_policy(path), args.episodes, seed=args.seed)
         seconds = time.perf_counter() - start
         last = last_test_success(run / "progress.csv")
-        entry = {"run": str(run.relative_to(args.root)), **r.to_dict(), "seconds": round(seconds, 1)}
+        entry = {"run": name, **r.to_dict(), "seconds": round(seconds, 1)}
         if last is not None:
             entry.update({"epoch": last[0], "training_test_success": last[1]})
         results.append(entry)
@@ -61,7 +112,10 @@ def main() -> int:
             flush=True,
         )
     if args.json:
-        args.json.write_text(json.dumps({"episodes": args.episodes, "seed": args.seed, "runs": results}, indent=1))
+        out = {"episodes": args.episodes, "seed": args.seed, "runs": results}
+        if saved is not None:
+            out = merge_runs(saved, out)
+        args.json.write_text(json.dumps(out, indent=1))
     return 0
 
 
