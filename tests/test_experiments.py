@@ -124,6 +124,18 @@ def test_plot_per_seed_lines_and_no_band(tmp_path):
     assert out.read_text().count("<svg") == 1
 
 
+def test_a_variant_has_one_colour_in_every_panel_even_where_a_panel_lacks_one(tmp_path):
+    fake_run(tmp_path, "FetchPush-v4", "ddpg", 1, [0.1, 0.2])
+    fake_run(tmp_path, "FetchPush-v4", "td3", 1, [0.2, 0.6])
+    fake_run(tmp_path, "FetchSlide-v4", "td3", 1, [0.0, 0.3])  # no DDPG here: TD3 comes first in this panel
+    data = results.curves(results.find_runs([tmp_path]), facet=True)
+    assert [list(data[env]) for env in data] == [["DDPG+HER (1 worker)", "TD3+HER (1 worker)"], ["TD3+HER (1 worker)"]]
+    fig = results.figure(data, "test/success_rate", "epoch", "ci")
+    colours = [{line.get_label(): line.get_color() for line in ax.lines} for ax in fig.axes]
+    td3, ddpg = "TD3+HER (1 worker) (n=1)", "DDPG+HER (1 worker) (n=1)"
+    assert colours[0][td3] == colours[1][td3] != colours[0][ddpg]
+
+
 def test_plot_errors(tmp_path, capsys):
     fake_run(tmp_path, "FetchPush-v4", "td3", 1, [0.2])
     fake_run(tmp_path, "FetchSlide-v4", "td3", 1, [0.2])

@@ -221,19 +221,28 @@ def plot(
 
 def figure(data: dict[str, dict[str, Curve]], metric: str, x: str, band: str, per_seed: bool = False):
     """The matplotlib figure ``plot`` saves: per variant its center line (first, with the legend label),
-    its band unless ``band`` is ``none``, and with ``per_seed`` each seed's curve as a thin line."""
+    its band unless ``band`` is ``none``, and with ``per_seed`` each seed's curve as a thin line. A variant
+    has one colour in every panel (in order of first appearance), also where a panel lacks some variant."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     envs = list(data)
+    variants = list(dict.fromkeys(v for env in envs for v in data[env]))
+    colour = {v: f"C{i % 10}" for i, v in enumerate(variants)}  # matplotlib's default cycle, by variant
     fig, axes = plt.subplots(1, len(envs), figsize=(5.2 * len(envs), 3.8), squeeze=False)
     xlabel = {"epoch": "epoch", "env_steps": "env steps", "wall": "wall time (s)"}[x]
     band_text = BAND_TEXT[band] + ("; thin: each seed" if per_seed else "")
     for ax, env in zip(axes[0], envs, strict=True):
         for variant, c in data[env].items():
-            line = ax.plot(c.x, c.center, label=f"{variant} (n={c.seeds})", linewidth=1.8 if per_seed else 1.5)[0]
+            line = ax.plot(
+                c.x,
+                c.center,
+                color=colour[variant],
+                label=f"{variant} (n={c.seeds})",
+                linewidth=1.8 if per_seed else 1.5,
+            )[0]
             if c.seeds > 1 and band != "none":
                 ax.fill_between(c.x, c.low, c.high, color=line.get_color(), alpha=0.2, linewidth=0)
             if per_seed and c.seeds > 1:
