@@ -33,17 +33,26 @@ def last_test_success(progress: Path) -> tuple[int, float] | None:
     return int(rows[-1]["epoch"]), float(rows[-1]["test/success_rate"])
 
 
+META = ("episodes", "seed")
+
+
+def meta_mismatch(saved: dict, new: dict) -> str | None:
+    """Why ``new`` cannot be merged into ``saved`` (other episodes or seed), or None if it can."""
+    if all(saved.get(k) == new[k] for k in META):
+        return None
+    return (
+        f"{' and '.join(f'{k} {saved.get(k)}' for k in META)} in the file, "
+        f"{' and '.join(f'{k} {new[k]}' for k in META)} now; evaluate all runs again without --merge"
+    )
+
+
 def merge_runs(saved: dict, new: dict) -> dict:
     """``new`` with the runs of ``saved`` that ``new`` does not name, sorted by path part by part.
 
     Both must come from the same number of episodes and the same seed: mixing them would make one
     file's rates incomparable, so that is a ValueError, not a silent overwrite."""
-    meta = ("episodes", "seed")
-    if {k: saved.get(k) for k in meta} != {k: new[k] for k in meta}:
-        raise ValueError(
-            f"{' and '.join(f'{k} {saved.get(k)}' for k in meta)} in the file, "
-            f"{' and '.join(f'{k} {new[k]}' for k in meta)} now; evaluate all runs again without --merge"
-        )
+    if why := meta_mismatch(saved, new):
+        raise ValueError(why)
     names = {r["run"] for r in new["runs"]}
     runs = [r for r in saved["runs"] if r["run"] not in names] + list(new["runs"])
     return {**new, "runs": sorted(runs, key=lambda r: r["run"].split("/"))}
@@ -73,12 +82,9 @@ def main() -> int:
     if args.merge and args.json is None:
         parser.error("--merge needs --json")
     saved = json.loads(args.json.read_text()) if args.merge and args.json.exists() else None
-    if saved is not None:
-        try:
-            merge_runs(saved, {"episodes": args.episodes, "seed": args.seed, "runs": []})
-        except ValueError as e:
-            print(f"error: {args.json}: {e}", file=sys.stderr)
-            return 2
+    if saved is not None and (why := meta_mismatch(saved, {"episodes": args.episodes, "seed": args.seed})):
+        print(f"error: {args.json}: {why}", file=sys.stderr)
+        return 2
 
     from herkit import load_policy
     from herkit.evaluate import evaluate
