@@ -9,7 +9,9 @@ actor, normaliser and env spec, a few hundred KB); with ``--demos`` a teacher's 
 goes too, as demos.tar.xz (a PickAndPlace teacher's 709 episodes: 22 MB of HDF5, 3.4 MB packed).
 ``--run ENV/VARIANT/sSEED`` collects only those runs (the one that just finished), leaving the rest of
 the results tree as it is. The sweep's status file, sweep.json, is merged run by run into the results
-tree's: a sweep started for seed 2 alone knows nothing of seed 1, and must not erase its entries.
+tree's: a sweep started for seed 2 alone knows nothing of seed 1, and must not erase its entries. An
+entry a sweep left as not done becomes done when the collected run has all its epochs (a run stopped
+in a sweep and finished with ``herkit train --resume`` outside it).
 
 ``restore`` recreates the finished runs of a results tree as run directories (progress.csv,
 config.json, sweep_run.json, the unpacked demos, policy.pt), so that ``herkit sweep`` on a new machine
@@ -29,7 +31,7 @@ import sys
 import tarfile
 from pathlib import Path
 
-from herkit.results import epochs_of
+from herkit.results import epochs_of, finished_since
 from herkit.rundir import EXPORTED_POLICY as POLICY  # the name the sweep looks for in a restored run
 from herkit.sweep import merge_summary
 
@@ -69,6 +71,22 @@ def collect(sweep: Path, results: Path, demos: bool, keys: list[str] | None = No
         ours = json.loads((sweep / "sweep.json").read_text())
         taken = {key: entry for key, entry in ours["runs"].items() if keys is None or key in keys}
         merge_summary(results / "sweep.json", taken, ours.get("spec"))
+    mark_finished(results / "sweep.json", {key: results / key for key in runs})
+
+
+def mark_finished(summary: Path, runs: dict[str, Path]) -> None:
+    """Entries of ``runs`` that a sweep left as not done (interrupted, then resumed with ``herkit train
+    --resume`` outside it) become done where the collected run has all its epochs."""
+    if not summary.is_file():
+        return
+    status = json.loads(summary.read_text())
+    stale = {
+        key: {**entry, "state": "done", "message": f"finished outside the sweep ({epochs_of(runs[key])[0]} epochs)"}
+        for key, entry in status["runs"].items()
+        if key in runs and entry.get("state") != "done" and finished_since(runs[key])
+    }
+    if stale:
+        merge_summary(summary, stale, status.get("spec"))
 
 
 def restore(results: Path, sweep: Path) -> None:

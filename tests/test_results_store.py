@@ -117,3 +117,22 @@ def test_collect_names_a_run_that_is_not_there(tmp_path):
     kept_run(tmp_path / "sweep", "E/teacher/s1", epochs=1, target=1)
     with pytest.raises(SystemExit, match="E/teacher/s9"):
         store.collect(tmp_path / "sweep", tmp_path / "results", demos=False, keys=["E/teacher/s9"])
+
+
+def test_collect_marks_done_a_run_the_sweep_left_interrupted_once_it_has_all_its_epochs(tmp_path):
+    sweep, results = tmp_path / "sweep", tmp_path / "results"
+    kept_run(sweep, "E/student/s1", epochs=20, target=20)  # resumed with herkit train --resume, outside the sweep
+    kept_run(sweep, "E/student/s2", epochs=7, target=20)  # really stopped
+    kept_run(sweep, "E/student/s3", epochs=20, target=20)  # finished, but not collected this time
+    stale = {"state": "interrupted", "message": "checkpointed; run the sweep again to resume", "seed": 1}
+    (sweep / "sweep.json").write_text(json.dumps({"spec": "x.toml", "runs": {"E/student/s2": {**stale, "seed": 2}}}))
+    results.mkdir()
+    earlier = {"E/student/s1": stale, "E/student/s3": {**stale, "seed": 3}}
+    (results / "sweep.json").write_text(json.dumps({"spec": "x.toml", "runs": earlier}))
+
+    store.collect(sweep, results, demos=False, keys=["E/student/s1", "E/student/s2"])
+
+    runs = json.loads((results / "sweep.json").read_text())["runs"]
+    assert runs["E/student/s1"] == {"state": "done", "message": "finished outside the sweep (20 epochs)", "seed": 1}
+    assert runs["E/student/s2"] == {**stale, "seed": 2}
+    assert runs["E/student/s3"] == {**stale, "seed": 3}

@@ -330,9 +330,10 @@ def epochs_of(run: Path) -> tuple[int, int | None]:
     return done, target
 
 
-def _finished_since(run: Path) -> bool:
-    """A run the sweep summary lists as not done, but whose progress.csv has since reached its epochs
-    (resumed with ``herkit train --resume`` outside the sweep)."""
+def finished_since(run: Path) -> bool:
+    """Whether the run directory's progress.csv has all the epochs its config asked for: true of a run
+    the sweep summary lists as not done but that was resumed with ``herkit train --resume`` outside
+    the sweep."""
     done, target = epochs_of(run)
     return target is not None and done >= target
 
@@ -349,7 +350,7 @@ def sweep_gaps(paths: list[str | Path]) -> list[str]:
         except (OSError, ValueError, KeyError) as exc:
             raise ResultsError(f"{summary} is not a sweep summary: {exc}") from None
         for name, run in runs.items():
-            if run.get("state") != "done" and not _finished_since(root / name):
+            if run.get("state") != "done" and not finished_since(root / name):
                 reason = f" ({run['message']})" if run.get("message") else ""
                 lines.append(f"- {name}: {run.get('state')}{reason}")
     return lines
