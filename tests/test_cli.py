@@ -139,6 +139,25 @@ def test_sigkill_mid_epoch_then_resume_matches_uninterrupted(tmp_path):
     assert len(events) >= 2  # a second writer after resume, which purges the replayed epochs
 
 
+def test_print_config_shows_the_smoothed_dimensions(capsys):
+    assert main(["train", "--print-config", "--target-noise-dims", "0,1,2", "--env", "FetchPickAndPlace-v4"]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("target_noise_dims"))
+    assert line.startswith('target_noise_dims = "0,1,2"') and "gripper" in line
+
+
+@pytest.mark.integration
+def test_resume_keeps_the_smoothed_dimensions(tmp_path, capsys):
+    run = tmp_path / "run"
+    assert run_herkit("train", *QUICK, "--epochs", "1", "--target-noise-dims", "0,1", "--out", str(run)).returncode == 0
+    code, err = error_of(capsys, "train", "--resume", str(run), "--target-noise-dims", "all")
+    assert code == 2 and "--resume cannot change target_noise_dims" in err
+    assert run_herkit("train", "--resume", str(run), "--epochs", "2").returncode == 0
+    assert len(rows(run)) == 2
+    assert json.loads((run / "config.json").read_text())["config"]["agent"]["target_noise_dims"] == "0,1"
+    code, err = error_of(capsys, "train", *QUICK, "--target-noise-dims", "3,4", "--out", str(tmp_path / "bad"))
+    assert code == 2 and "target_noise_dims names dimension 4, but the env's actions have 4" in err
+
+
 @pytest.mark.integration
 def test_resume_refuses_changes_to_the_recipe(tmp_path, capsys):
     run = tmp_path / "run"

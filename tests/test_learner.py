@@ -11,7 +11,7 @@ import copy
 import pytest
 import torch
 
-from herkit.config import make_config, resolve
+from herkit.config import ConfigError, make_config, resolve
 from herkit.learner import Learner, TensorBatch
 from herkit.spec import EnvSpec
 from tests.conftest import tensor_batch
@@ -85,6 +85,25 @@ def test_td3_critic_step_uses_target_nets_twin_min_smoothing_and_clip():
         assert abs(critic_loss(ln, b, y_wrong) - expected) > 1e-3 * max(1.0, expected), what
     metrics = ln.update(b)
     assert metrics["loss/critic"].item() == pytest.approx(expected, rel=1e-5)
+
+
+def test_target_noise_dims_keeps_the_smoothing_off_the_other_dimensions():
+    ln = make("td3", target_noise_dims="1")
+    b = batch(seed=6)
+    move_targets(ln, b)
+    noise = smoothing_noise(ln, (64, 2))
+    noise[:, 0] = 0.0  # only dimension 1 is smoothed
+    expected = critic_loss(ln, b, critic_targets(ln, b, noise))
+    both = critic_loss(ln, b, critic_targets(ln, b, smoothing_noise(ln, (64, 2))))
+    assert abs(both - expected) > 1e-3 * max(1.0, expected)  # the mask ignored would be told apart
+    assert ln.update(b)["loss/critic"].item() == pytest.approx(expected, rel=1e-5)
+
+
+@pytest.mark.parametrize("dims, message", [("0,0", "distinct"), ("x", "distinct"), ("-1", "distinct"),
+                                           ("2", "dimension 2, but the env's actions have 2")])  # fmt: skip
+def test_target_noise_dims_rejects_what_it_cannot_apply(dims, message):
+    with pytest.raises(ConfigError, match=message):
+        make("td3", target_noise_dims=dims)
 
 
 def test_ddpg_critic_step_uses_the_target_actor_and_critic():

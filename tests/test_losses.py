@@ -33,6 +33,16 @@ def test_smoothed_target_action_against_hand_computed_noise():
     assert scaled.abs().max().item() == pytest.approx(1.0)  # noise in units of max_action
 
 
+def test_smoothing_noise_lands_only_on_the_masked_dimensions_with_the_same_draws():
+    action = torch.full((500, 4), -0.1)  # e.g. a gripper's hold command in the last dimension
+    everywhere = losses.smoothed_target_action(action, 0.2, 0.5, 1.0, torch.Generator().manual_seed(3))
+    mask = torch.tensor([1.0, 1.0, 1.0, 0.0])
+    arm_only = losses.smoothed_target_action(action, 0.2, 0.5, 1.0, torch.Generator().manual_seed(3), mask)
+    assert torch.equal(arm_only[:, 3], action[:, 3])  # the unmasked dimension is the target actor's own
+    assert torch.equal(arm_only[:, :3], everywhere[:, :3])  # the others get the same noise as without a mask
+    assert (everywhere[:, 3] > 0).float().mean().item() == pytest.approx(0.31, abs=0.06)  # -0.1 turned opening
+
+
 def test_ddpg_has_no_smoothing():
     action = torch.rand(5, 4)
     assert losses.smoothed_target_action(action, 0.0, 0.5, 1.0, None) is action

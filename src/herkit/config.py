@@ -177,6 +177,11 @@ class AgentConfig:
         None, "td3: std of target-policy smoothing noise (x max_action)", auto="td3 0.2, else 0", range=NON_NEGATIVE
     )
     target_noise_clip: float = _f(0.5, "td3: smoothing noise is clipped to [-c, c]", range=NON_NEGATIVE)
+    target_noise_dims: str = _f(
+        "all",
+        "td3: the action dimensions that target smoothing perturbs: all, or indices such as 0,1,2 (on Fetch the "
+        "arm's x, y, z; 3 is the gripper, whose hold command the noise can turn into an opening one)",
+    )
     policy_delay: int = _f(None, "critic updates per actor update", auto="td3 2, else 1", range=POSITIVE)
     ent_coef: float | None = _f(
         None,
@@ -619,12 +624,29 @@ def validate(config: Config) -> None:
         )
     if a.n_critics is not AUTO and a.algo in ("ddpg", "td3", "sac") and a.n_critics not in (1, 2):
         raise ConfigError(f"n_critics must be 1 or 2 for {a.algo}, got {a.n_critics}")
+    noise_dims(a)  # raises on a malformed list
     if a.algo == "tqc" and a.drop_quantiles >= a.n_quantiles:
         raise ConfigError(f"drop_quantiles ({a.drop_quantiles}) must be smaller than n_quantiles ({a.n_quantiles})")
     if d.dataset and d.demo_batch >= t.batch_size:
         raise ConfigError(f"demo_batch ({d.demo_batch}) must be smaller than batch_size ({t.batch_size})")
     if d.dataset and d.demo_batch == 0:
         raise ConfigError("demo_batch must be > 0 when training with --demos")
+
+
+def noise_dims(agent: AgentConfig) -> tuple[int, ...] | None:
+    """The action dimensions ``target_noise_dims`` names, or None for all of them."""
+    text = str(agent.target_noise_dims).replace(" ", "")
+    if text == "all":
+        return None
+    try:
+        dims = tuple(int(part) for part in text.split(","))
+    except ValueError:
+        dims = ()
+    if not dims or min(dims) < 0 or len(set(dims)) != len(dims):
+        raise ConfigError(
+            f"target_noise_dims must be all or distinct action indices such as 0,1,2; got {agent.target_noise_dims!r}"
+        )
+    return dims
 
 
 def describe(config: Config) -> str:

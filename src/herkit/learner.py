@@ -22,7 +22,7 @@ import torch
 from torch import nn
 
 from herkit import losses
-from herkit.config import AgentConfig, ConfigError, DemoConfig, require_resolved
+from herkit.config import AgentConfig, ConfigError, DemoConfig, noise_dims, require_resolved
 from herkit.networks import Actor, Critics
 from herkit.spec import EnvSpec
 
@@ -78,6 +78,18 @@ def behaviour_cloning(
     total = demos.rl_weight * rl_loss + demos.bc_weight * bc
     passed = mask.float().mean() if mask is not None else torch.ones((), device=bc.device)
     return total, {"demo/bc_loss": bc.detach(), "demo/q_filter_pass": passed}
+
+
+def target_noise_mask(config: AgentConfig, action_dim: int, device: torch.device) -> torch.Tensor | None:
+    """1.0 on the action dimensions that target smoothing perturbs, 0.0 elsewhere; None for all of them."""
+    dims = noise_dims(config)
+    if dims is None:
+        return None
+    if max(dims) >= action_dim:
+        raise ConfigError(f"target_noise_dims names dimension {max(dims)}, but the env's actions have {action_dim}")
+    mask = torch.zeros(action_dim, device=device)
+    mask[list(dims)] = 1.0
+    return mask
 
 
 GradHook = Callable[[list[nn.Parameter]], None]
@@ -192,6 +204,7 @@ class Learner:
         self.gamma = float(config.gamma)
         self.clip_range = return_range(spec, self.gamma) if config.clip_return else None
         self.updates = 0
+        self.noise_mask = target_noise_mask(config, spec.action_dim, device)
         bf16 = config.precision in ("bf16", "bf16-hidden")
         self._autocast: Any = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if bf16 else nullcontext
         if config.precision == "bf16-hidden":
@@ -218,6 +231,7 @@ class Learner:
                 cfg.target_noise_clip,
                 self.spec.max_action,
                 self.generator,
+                self.noise_mask,
             )
             next_q = self.critic_target(batch.next_inputs, next_action).float()
         target = losses.critic_target(batch.reward, next_q, self.gamma, self.clip_range, batch.terminal)

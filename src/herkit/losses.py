@@ -15,16 +15,20 @@ def smoothed_target_action(
     noise_clip: float,
     max_action: float,
     generator: torch.Generator | None,
+    dims_mask: torch.Tensor | None = None,
 ) -> torch.Tensor:
     """TD3 target policy smoothing: a' = clip(pi'(s') + clip(N(0, std), -c, c), -max, max).
 
     The noise is in units of max_action, as in the TD3 paper. ``noise_std == 0``
-    (DDPG) returns the action unchanged and draws no random numbers.
+    (DDPG) returns the action unchanged and draws no random numbers. ``dims_mask`` (1.0 / 0.0 per
+    action dimension) keeps the noise off the dimensions it zeroes; the draws are the same either way.
     """
     if noise_std == 0.0:
         return next_action
     noise = torch.randn(next_action.shape, generator=generator, device=next_action.device, dtype=next_action.dtype)
     noise = (noise * noise_std).clamp(-noise_clip, noise_clip) * max_action
+    if dims_mask is not None:
+        noise = noise * dims_mask.to(noise.dtype)
     return (next_action + noise).clamp(-max_action, max_action)
 
 
