@@ -18,9 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
-from herkit import checkpoint
-from herkit.config import make_config
-from herkit.train import Trainer
+from herkit.core.config import make_config
+from herkit.runtime import checkpoint
+from herkit.runtime.trainer import Trainer
 
 
 def main(argv: list[str] | None = None) -> int:

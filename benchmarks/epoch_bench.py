@@ -31,12 +31,12 @@ from typing import Any
 import numpy as np
 import torch
 
-from herkit.machine import available_cores
+from herkit.core.machine import available_cores
 
 
 def time_herkit(env_id: str, workers: int, cycles: int, seed: int, extra: dict[str, Any]) -> dict[str, Any]:
-    from herkit.config import make_config
-    from herkit.train import Trainer
+    from herkit.core.config import make_config
+    from herkit.runtime.trainer import Trainer
 
     settings = {"env_id": env_id, "workers": workers, "epochs": 1, "cycles": cycles, "seed": seed}
     config = make_config({**settings, "device": "cpu", "save_buffer": False, **extra})
@@ -69,7 +69,7 @@ def _time_cli(config: Any, run_dir: Path) -> tuple[dict[str, Any], float]:
     import csv
     import subprocess
 
-    from herkit.config import describe
+    from herkit.core.config import describe
 
     spec = run_dir.with_suffix(".toml")
     spec.write_text(describe(config))
@@ -123,7 +123,7 @@ def env_floor(env_id: str, steps: int = 2000) -> dict[str, float]:
     slower here; with the arm pressed into the table, slower than whole env steps), so this times
     the env's own physics call along ordinary episodes (reset every 50 steps).
     """
-    from herkit.envs import make_env
+    from herkit.core.envs import make_env
 
     env = make_env(env_id)
     raw = env.unwrapped
@@ -153,7 +153,7 @@ def env_floor(env_id: str, steps: int = 2000) -> dict[str, float]:
 
 
 def floors(env_id: str, batches: list[int]) -> dict[str, Any]:
-    from herkit.envs import probe
+    from herkit.core.envs import probe
 
     spec, _ = probe(env_id)
     out: dict[str, Any] = {"env": env_floor(env_id), "learner": {}}
@@ -173,7 +173,7 @@ def time_sb3(env_id: str, cycles: int, seed: int) -> dict[str, Any]:
     from stable_baselines3 import TD3, HerReplayBuffer
     from stable_baselines3.common.noise import NormalActionNoise
 
-    from herkit.envs import register_envs
+    from herkit.core.envs import register_envs
 
     register_envs()
     env = gym.make(env_id)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from herkit import results
+from herkit.lab import results
 
 
 def main(argv: list[str] | None = None) -> int:

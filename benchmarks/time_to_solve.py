@@ -33,8 +33,8 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from herkit import sweep  # noqa: E402
-from herkit.logger import read_progress  # noqa: E402
+from herkit.lab import sweep  # noqa: E402
+from herkit.runtime.logger import read_progress  # noqa: E402
 
 THRESHOLDS = (0.5, 0.9)
 

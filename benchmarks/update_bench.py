@@ -23,10 +23,10 @@ from pathlib import Path
 
 import torch
 
-from herkit import losses
-from herkit.config import make_config, resolve
-from herkit.envs import EnvSpec
-from herkit.learner import Learns, TensorBatch, make_learner
+from herkit.agents import losses
+from herkit.agents.td3 import Learns, TensorBatch, make_learner
+from herkit.core.config import make_config, resolve
+from herkit.core.envs import EnvSpec
 
 PUSH = EnvSpec("FetchPush-v4", obs_dim=25, goal_dim=3, action_dim=4, max_action=1.0, horizon=50)
 

@@ -110,7 +110,7 @@ def checkpoint_state(path: Path) -> dict[str, Any]:
     # Env spec fields added later with their default value are not a difference.
     import dataclasses
 
-    from herkit.spec import EnvSpec
+    from herkit.core.spec import EnvSpec
 
     defaults = {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()
                 for f in dataclasses.fields(EnvSpec) if f.default is not dataclasses.MISSING
@@ -149,8 +149,8 @@ def buffer_differences(a: Path, b: Path, run: Path) -> list[str]:
     of the snapshot's layout is not a difference): every live episode's rows, length, terminal flag."""
     import json
 
-    from herkit.replay import ReplayBuffer
-    from herkit.spec import EnvSpec
+    from herkit.core.spec import EnvSpec
+    from herkit.data.replay import ReplayBuffer
 
     meta = json.loads((run / "config.json").read_text())
     spec = EnvSpec(**{k: v for k, v in meta["env_spec"].items() if k in EnvSpec.__dataclass_fields__})

@@ -19,7 +19,7 @@ Tracked = tuple[np.ndarray, np.ndarray, bool]
 def policy_tracks(policy_path: Path, episodes: int, seed: int) -> Iterator[Tracked]:
     """Deterministic episodes of a policy (``herkit export`` file or run dir), reset seeds seed + i."""
     from herkit import load_policy
-    from herkit.envs import make_env
+    from herkit.core.envs import make_env
 
     policy = load_policy(policy_path)
     env = make_env(policy.env_id, policy.spec.env_kwargs)
@@ -40,7 +40,7 @@ def policy_tracks(policy_path: Path, episodes: int, seed: int) -> Iterator[Track
 
 def demo_tracks(source: str) -> Iterator[Tracked]:
     """The episodes of a demo set (a Minari dataset, as ``herkit train --demos`` takes it)."""
-    from herkit.demos import load_minari
+    from herkit.data.demos import load_minari
 
     demos = load_minari(source)
     ag, goals = demos.episodes["achieved_goal"], demos.episodes["desired_goal"]

@@ -87,7 +87,7 @@ def main() -> int:
         return 2
 
     from herkit import load_policy
-    from herkit.evaluate import evaluate
+    from herkit.lab.evaluate import evaluate
 
     policies = sorted(args.root.rglob("policy.pt"))
     if not policies:

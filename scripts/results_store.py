@@ -31,9 +31,9 @@ import sys
 import tarfile
 from pathlib import Path
 
-from herkit.results import epochs_of, finished_since
-from herkit.rundir import EXPORTED_POLICY as POLICY  # the name the sweep looks for in a restored run
-from herkit.sweep import merge_summary
+from herkit.lab.results import epochs_of, finished_since
+from herkit.lab.sweep import merge_summary
+from herkit.runtime.rundir import EXPORTED_POLICY as POLICY  # the name the sweep looks for in a restored run
 
 SMALL_FILES = ("progress.csv", "config.json", "sweep_run.json")
 DEMOS_ARCHIVE = "demos.tar.xz"

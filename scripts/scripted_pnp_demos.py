@@ -7,7 +7,7 @@ stall because of what their teachers' demos show (a teacher that only pushes rec
 The controller looks only at the observation (gripper position, the object relative to it, the
 finger opening), so it acts on a batch of envs at once: move above the object with the fingers
 open, go down around it, close, then carry it to the target. Only successful episodes are kept
-(``herkit.demos.record_from_policy``, as ``herkit demos record`` does for a trained policy).
+(``herkit.data.demos.record_from_policy``, as ``herkit demos record`` does for a trained policy).
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ class ScriptedPolicy:
     """What ``record_from_policy`` needs of a policy: its env and ``act(obs, goal)``."""
 
     def __init__(self) -> None:
-        from herkit.envs import probe
+        from herkit.core.envs import probe
 
         self.spec, _ = probe(ENV_ID, {})
         self.env_id = ENV_ID
@@ -64,7 +64,7 @@ def main() -> int:
 
     from dataclasses import replace
 
-    from herkit import demos
+    from herkit.data import demos
 
     policy = ScriptedPolicy()
     recorded, attempts = demos.record_from_policy(policy, args.episodes, seed=args.seed)  # type: ignore[arg-type]

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from hypothesis import settings
 
-from herkit.envs import EnvSpec
+from herkit.core.envs import EnvSpec
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -85,7 +85,7 @@ def tensor_batch(n: int = 64, seed: int = 0, in_dim: int = 5, action_dim: int = 
     ``n_demo``, its last rows are marked as demo rows."""
     import torch
 
-    from herkit.learner import TensorBatch
+    from herkit.agents.td3 import TensorBatch
 
     g = torch.Generator().manual_seed(seed)
     is_demo = None

@@ -4,11 +4,11 @@ import numpy as np
 import pytest
 import torch
 
-from herkit.batches import BatchSampler
-from herkit.config import HerConfig
-from herkit.normalizer import InputNormalizer
-from herkit.replay import ReplayBuffer
-from herkit.spec import EnvSpec
+from herkit.agents.normalizer import InputNormalizer
+from herkit.core.config import HerConfig
+from herkit.core.spec import EnvSpec
+from herkit.data.batches import BatchSampler
+from herkit.data.replay import ReplayBuffer
 from tests.conftest import tagged_episodes, toy_reward
 
 SPEC = EnvSpec("Toy-v0", obs_dim=2, goal_dim=3, action_dim=2, max_action=1.0, horizon=10)

@@ -5,12 +5,13 @@ import numpy as np
 import pytest
 import torch
 
-from herkit import checkpoint, load_policy
-from herkit.checkpoint import CheckpointError
-from herkit.envs import EnvSpec
-from herkit.networks import Actor
-from herkit.normalizer import InputNormalizer
-from herkit.policy import Policy
+from herkit import load_policy
+from herkit.agents.networks import Actor
+from herkit.agents.normalizer import InputNormalizer
+from herkit.agents.policy import Policy
+from herkit.core.envs import EnvSpec
+from herkit.runtime import checkpoint
+from herkit.runtime.checkpoint import CheckpointError
 
 SPEC = EnvSpec("FetchReach-v4", 10, 3, 4, 1.0, 50)
 

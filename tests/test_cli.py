@@ -9,7 +9,7 @@ import pytest
 
 from herkit import load_policy
 from herkit.cli import main
-from herkit.rundir import RunDir
+from herkit.runtime.rundir import RunDir
 from tests.conftest import QUICK, assert_resumes_to, reference_and_interrupted, rows, run_herkit
 
 

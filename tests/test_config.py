@@ -4,7 +4,7 @@ import pytest
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from herkit.config import AUTO, ConfigError, coerce, describe, from_dict, load_file, make_config, resolve
+from herkit.core.config import AUTO, ConfigError, coerce, describe, from_dict, load_file, make_config, resolve
 
 
 def test_defaults_are_the_paper_recipe():

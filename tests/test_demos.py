@@ -7,13 +7,14 @@ import numpy as np
 import pytest
 import torch
 
-from herkit import demos, losses
+from herkit.agents import losses
+from herkit.agents.td3 import Learner, TensorBatch
 from herkit.cli import main
-from herkit.config import ConfigError, make_config, resolve
-from herkit.demos import DemoError
-from herkit.envs import EnvSpec, make_env, probe
-from herkit.learner import Learner, TensorBatch
-from herkit.rollout import EpisodeBatch
+from herkit.core.config import ConfigError, make_config, resolve
+from herkit.core.envs import EnvSpec, make_env, probe
+from herkit.data import demos
+from herkit.data.demos import DemoError
+from herkit.runtime.rollout import EpisodeBatch
 from tests.conftest import QUICK, column, run_herkit
 
 REACH = EnvSpec("FetchReach-v4", 10, 3, 4, 1.0, 50)
@@ -86,7 +87,7 @@ def test_loss_weight_presets_and_errors():
 
 def reach_batch(n=6, seed=0, env_id="FetchReach-v4"):
     """Real episodes from random actions; tests set their success flags themselves."""
-    from herkit.rollout import EnvPool, run_episodes
+    from herkit.runtime.rollout import EnvPool, run_episodes
 
     spec, _ = probe(env_id)
     rng = np.random.default_rng(seed)
@@ -174,7 +175,7 @@ def test_demos_remember_their_env_kwargs_and_minari_can_read_a_module_env_id(tmp
 
 def test_batch_has_exactly_demo_batch_demo_rows_tagged_by_origin(tmp_path):
     """Tag demo data (obs[:, 0] = 777) and replay data differently; count rows by origin."""
-    from herkit.train import Trainer
+    from herkit.runtime.trainer import Trainer
 
     spec, reward_fn = probe("FetchReach-v4")
     _, batch = reach_batch(4)

@@ -12,11 +12,11 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
-from herkit import distributed
-from herkit.config import make_config, resolve
-from herkit.envs import EnvSpec
-from herkit.learner import Learner, TensorBatch
-from herkit.normalizer import InputNormalizer
+from herkit.agents.normalizer import InputNormalizer
+from herkit.agents.td3 import Learner, TensorBatch
+from herkit.core.config import make_config, resolve
+from herkit.core.envs import EnvSpec
+from herkit.runtime import distributed
 from tests.conftest import QUICK, assert_resumes_to, reference_and_interrupted, rows, run_herkit, tensor_batch
 
 SPEC = EnvSpec("Toy-v0", obs_dim=5, goal_dim=3, action_dim=2, max_action=1.0, horizon=10)
@@ -203,7 +203,7 @@ def test_a_rank_one_checkpoint_behind_resumes_both_from_the_common_point(tmp_pat
 def test_resume_with_another_process_count_says_how(tmp_path):
     run = tmp_path / "run"
     assert run_herkit("train", *QUICK, "--workers", "2", "--epochs", "1", "--out", str(run)).returncode == 0
-    code = "import sys; from herkit.distributed import launch; sys.exit(launch(2, sys.argv[1:]))"
+    code = "import sys; from herkit.runtime.distributed import launch; sys.exit(launch(2, sys.argv[1:]))"
     r = subprocess.run(
         [sys.executable, "-c", code, "train", "--resume", str(run)], capture_output=True, text=True, timeout=300
     )

@@ -11,8 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from herkit import demos, results, sweep
 from herkit.cli import main
+from herkit.data import demos
+from herkit.lab import results, sweep
 from tests.conftest import QUICK, herkit_cmd, run_herkit
 
 
@@ -152,7 +153,7 @@ def test_render_frame_count_and_motion(tmp_path):
     run = tmp_path / "run"
     assert run_herkit("train", *QUICK, "--epochs", "1", "--out", str(run)).returncode == 0
     from herkit import load_policy
-    from herkit.render import render_episodes, write_video
+    from herkit.lab.render import render_episodes, write_video
 
     frames, outcomes = render_episodes(load_policy(run), episodes=2)
     assert len(frames) == 2 * 50 and len(outcomes) == 2
@@ -339,7 +340,7 @@ def children_of(pid):
 
 
 def test_sweep_run_finished_by_epochs_or_by_reaching_its_success_target(tmp_path):
-    from herkit.logger import write_progress
+    from herkit.runtime.logger import write_progress
 
     run = sweep.SweepRun("FetchReach-v4", "v", 1, tmp_path, {}, target=5, stop_at_success=0.9)
     assert not run.finished()  # no progress yet
@@ -356,7 +357,7 @@ def test_sweep_run_finished_by_epochs_or_by_reaching_its_success_target(tmp_path
 
 
 def test_sweep_runs_get_a_core_share_not_a_thread_count(tmp_path, monkeypatch):
-    from herkit.machine import CORES_VARIABLE, available_cores
+    from herkit.core.machine import CORES_VARIABLE, available_cores
 
     run = sweep.SweepRun("FetchReach-v4", "v", 1, tmp_path / "r", {"env_id": "FetchReach-v4", "overlap_rollouts": True})
     run.out.mkdir()
@@ -413,7 +414,7 @@ def test_a_variants_preset_sits_between_the_specs_defaults_and_the_variant(tmp_p
 def test_a_training_stopped_by_a_signal_is_interrupted_not_failed_and_its_student_is_skipped(
     tmp_path, monkeypatch, code, epochs_done, state
 ):
-    from herkit.logger import write_progress
+    from herkit.runtime.logger import write_progress
 
     body = '[sweep]\nenvs = ["FetchReach-v4"]\n[defaults]\nepochs = 2\n[variants.a]\n[variants.b]\ndemos_from = "a"\n'
     s = sweep.load(spec_file(tmp_path, body), tmp_path / "out", jobs=1, log=lambda line: None)

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from herkit.envs import FETCH_IDS, make_env
-from herkit.fast_fetch import FastFetchObservations
+from herkit.core.envs import FETCH_IDS, make_env
+from herkit.core.fast_fetch import FastFetchObservations
 
 
 @pytest.mark.parametrize("env_id", FETCH_IDS)

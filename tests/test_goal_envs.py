@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from herkit import sweep
 from herkit.cli import main
-from herkit.config import ConfigError, describe, load_file, make_config, resolve
-from herkit.envs import EnvError, make_env, probe
+from herkit.core.config import ConfigError, describe, load_file, make_config, resolve
+from herkit.core.envs import EnvError, make_env, probe
+from herkit.lab import sweep
 from tests.conftest import run_herkit
 
 SMALL = ("--cycles", "2", "--batches-per-cycle", "5", "--test-rollouts", "2", "--hidden-size", "32",
@@ -165,7 +165,7 @@ def toward_goal(obs, goal):
 def test_episodes_that_end_on_success_keep_their_own_length(processes):
     import numpy as np
 
-    from herkit.rollout import EnvPool, run_episodes
+    from herkit.runtime.rollout import EnvPool, run_episodes
 
     env_id = "tests.goal_envs:PointGoalEndsOnSuccess-v0"
     spec, reward_fn = probe(env_id)
@@ -193,8 +193,8 @@ def test_success_is_read_from_either_info_key(key):
     count (reading only 'is_success' gave a PointMaze run 0.0 success at every epoch)."""
     import numpy as np
 
-    from herkit.rollout import EnvPool, run_episodes
-    from herkit.spec import success_of
+    from herkit.core.spec import success_of
+    from herkit.runtime.rollout import EnvPool, run_episodes
 
     spec, _ = probe(POINT, {"success_key": key})
     with EnvPool(POINT, 3, kwargs={"success_key": key}) as pool:

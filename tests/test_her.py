@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from herkit.her import as_rows, relabel_indices, sample_transitions
+from herkit.data.her import as_rows, relabel_indices, sample_transitions
 from tests.conftest import tagged_episodes, toy_reward
 
 

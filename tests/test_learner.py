@@ -11,9 +11,9 @@ import copy
 import pytest
 import torch
 
-from herkit.config import ConfigError, make_config, resolve
-from herkit.learner import Learner, TensorBatch
-from herkit.spec import EnvSpec
+from herkit.agents.td3 import Learner, TensorBatch
+from herkit.core.config import ConfigError, make_config, resolve
+from herkit.core.spec import EnvSpec
 from tests.conftest import tensor_batch
 
 SPEC = EnvSpec("Toy-v0", obs_dim=3, goal_dim=2, action_dim=2, max_action=1.0, horizon=10)  # gamma 0.9

@@ -8,9 +8,9 @@ import time
 
 import pytest
 
-from herkit.evaluate import wilson_interval
-from herkit.logger import TensorBoard, read_progress, summary_line, write_progress
-from herkit.timing import Timers
+from herkit.core.timing import Timers
+from herkit.lab.evaluate import wilson_interval
+from herkit.runtime.logger import TensorBoard, read_progress, summary_line, write_progress
 
 
 def test_progress_csv_round_trip_keeps_columns_order_and_missing_values(tmp_path):
@@ -81,7 +81,10 @@ def test_wilson_interval_known_values(k, n, low, high):
     assert all(math.isnan(x) for x in wilson_interval(0, 0))
 
 
-@pytest.mark.parametrize("module", ["herkit.config", "herkit.her", "herkit.spec", "herkit.replay", "herkit.logger"])
+@pytest.mark.parametrize(
+    "module",
+    ["herkit.core.config", "herkit.data.her", "herkit.core.spec", "herkit.data.replay", "herkit.runtime.logger"],  # noqa: E501
+)
 def test_light_modules_do_not_import_torch_or_gymnasium(module):
     code = f"import sys, {module}; print(sorted(m for m in ('torch', 'gymnasium') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout

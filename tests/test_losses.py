@@ -1,7 +1,7 @@
 import pytest
 import torch
 
-from herkit import losses
+from herkit.agents import losses
 
 
 def test_critic_target_twin_min_and_clip():

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 import torch
 
-from herkit.normalizer import InputNormalizer, Normalizer
+from herkit.agents.normalizer import InputNormalizer, Normalizer
 
 
 def test_normalizer_matches_numpy():

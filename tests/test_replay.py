@@ -3,7 +3,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from herkit.replay import ReplayBuffer
+from herkit.data.replay import ReplayBuffer
 from tests.conftest import tagged_episodes, toy_reward
 
 
@@ -64,7 +64,7 @@ def test_snapshot_round_trip(spec):
 
 
 def test_million_transition_buffer_holds_20000_full_episodes_in_float32():
-    from herkit.envs import EnvSpec
+    from herkit.core.envs import EnvSpec
 
     push = EnvSpec("FetchPush-v4", 25, 3, 4, 1.0, 50)
     buf = ReplayBuffer(push, 1_000_000)

@@ -50,7 +50,7 @@ def test_restore_brings_back_finished_runs_with_their_demos_and_skips_the_rest(t
 
 
 def test_a_restored_teacher_counts_as_done_for_the_sweep(tmp_path):
-    from herkit.sweep import SweepRun
+    from herkit.lab.sweep import SweepRun
 
     kept_run(tmp_path / "results", "E/teacher/s1", epochs=50, target=50)
     store.restore(tmp_path / "results", tmp_path / "sweep")
@@ -59,8 +59,8 @@ def test_a_restored_teacher_counts_as_done_for_the_sweep(tmp_path):
 
 
 def test_restore_brings_back_the_exported_policy_and_the_sweep_records_from_it(tmp_path, monkeypatch):
-    from herkit import sweep
-    from herkit.sweep import SweepRun
+    from herkit.lab import sweep
+    from herkit.lab.sweep import SweepRun
 
     results, out = tmp_path / "results", tmp_path / "sweep"
     kept = kept_run(results, "E/teacher/s1", epochs=50, target=50)

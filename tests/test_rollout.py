@@ -5,9 +5,9 @@ import time
 import numpy as np
 import pytest
 
-from herkit.envs import EnvError, env_spec, make_env, probe
-from herkit.replay import ReplayBuffer
-from herkit.rollout import EnvPool, Exploration, WorkerError, run_episodes
+from herkit.core.envs import EnvError, env_spec, make_env, probe
+from herkit.data.replay import ReplayBuffer
+from herkit.runtime.rollout import EnvPool, Exploration, WorkerError, run_episodes
 
 
 def random_act(spec, seed=0):
@@ -144,9 +144,9 @@ def test_env_spec_of_fetch_tasks():
 def test_policy_acts_on_one_thread_with_the_same_result():
     import torch
 
-    from herkit.networks import Actor
-    from herkit.normalizer import InputNormalizer
-    from herkit.policy import SINGLE_THREAD_BATCH, Policy
+    from herkit.agents.networks import Actor
+    from herkit.agents.normalizer import InputNormalizer
+    from herkit.agents.policy import SINGLE_THREAD_BATCH, Policy
 
     spec, _ = probe("FetchPush-v4")
     torch.manual_seed(0)
@@ -169,7 +169,7 @@ def test_policy_acts_on_one_thread_with_the_same_result():
 
 
 def test_env_processes_default_follows_the_cores():
-    from herkit.rollout import default_rollout_processes as env_processes
+    from herkit.runtime.rollout import default_rollout_processes as env_processes
 
     assert env_processes(None, 4, False, cores=2) == 0  # scarce cores: step in the learner's process
     assert env_processes(None, 2, False, cores=2) == 0

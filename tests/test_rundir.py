@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from herkit.rundir import RunDir, RunInUse
+from herkit.runtime.rundir import RunDir, RunInUse
 
 
 def test_a_second_holder_is_refused_and_the_lock_is_free_again_after_the_first(tmp_path):
@@ -22,7 +22,7 @@ def test_a_second_holder_is_refused_and_the_lock_is_free_again_after_the_first(t
 
 def test_a_killed_holder_leaves_no_stale_lock(tmp_path):
     holder = subprocess.Popen(
-        [sys.executable, "-c", "import sys, time; from pathlib import Path; from herkit.rundir import RunDir\n"
+        [sys.executable, "-c", "import sys, time; from pathlib import Path; from herkit.runtime.rundir import RunDir\n"
          "with RunDir(Path(sys.argv[1])).lock():\n    print('held', flush=True); time.sleep(60)", str(tmp_path)],
         stdout=subprocess.PIPE, text=True,
     )  # fmt: skip

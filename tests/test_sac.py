@@ -9,13 +9,13 @@ import numpy as np
 import pytest
 import torch
 
-from herkit import losses
-from herkit.config import make_config, resolve
-from herkit.learner import TensorBatch, make_learner
-from herkit.normalizer import InputNormalizer
-from herkit.policy import Policy
-from herkit.sac import SoftLearner
-from herkit.spec import EnvSpec
+from herkit.agents import losses
+from herkit.agents.normalizer import InputNormalizer
+from herkit.agents.policy import Policy
+from herkit.agents.sac import SoftLearner
+from herkit.agents.td3 import TensorBatch, make_learner
+from herkit.core.config import make_config, resolve
+from herkit.core.spec import EnvSpec
 from tests.test_learner import CLIP, batch
 
 # max_action 2: a missing scaling by max_action shows; gamma 0.9, targets clipped to CLIP when asked.

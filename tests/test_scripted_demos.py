@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from herkit.envs import make_env
+from herkit.core.envs import make_env
 
 ROOT = Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("scripted_pnp_demos", ROOT / "scripts" / "scripted_pnp_demos.py")

@@ -18,9 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from herkit import __version__
-from herkit.errors import EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM, EXIT_USAGE, HerkitError, UsageError
+from herkit.core.errors import EXIT_FAULT, EXIT_SIGINT, EXIT_SIGTERM, EXIT_USAGE, HerkitError, UsageError
 
-# Old flags that still work, with a one-line warning (herkit.config converts them).
+# Old flags that still work, with a one-line warning (herkit.core.config converts them).
 DEPRECATED_FLAGS = {
     "--env-processes": "rollout_processes",
     "--overlap": "overlap_rollouts",
@@ -35,7 +35,7 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
     import dataclasses
     import typing
 
-    from herkit.config import SECTIONS, Config
+    from herkit.core.config import SECTIONS, Config
 
     defaults = Config()
     for section, cls in SECTIONS.items():
@@ -218,14 +218,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
-    from herkit.config import field_table
+    from herkit.core.config import field_table
 
     names = {name for _, name, _ in field_table()} | {flag[2:].replace("-", "_") for flag in DEPRECATED_FLAGS}
     return {k: v for k, v in vars(args).items() if k in names}
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from herkit import distributed
+    from herkit.runtime import distributed
 
     world = distributed.from_env()  # several processes under torchrun, else one
     if world.size > 1:
@@ -246,13 +246,13 @@ def _train(args: argparse.Namespace, world: Any) -> int:
 
 
 def _train_holding(args: argparse.Namespace, world: Any, held: contextlib.ExitStack) -> int:
-    from herkit import distributed
-    from herkit.config import describe, load_file, make_config, resolve, resumable_fields
-    from herkit.envs import probe
-    from herkit.rundir import RunDir, default_run_dir
-    from herkit.signals import Interrupted, stop_on_signals
-    from herkit.state import load_resume_state, processes_of
-    from herkit.train import Trainer
+    from herkit.core.config import describe, load_file, make_config, resolve, resumable_fields
+    from herkit.core.envs import probe
+    from herkit.runtime import distributed
+    from herkit.runtime.rundir import RunDir, default_run_dir
+    from herkit.runtime.signals import Interrupted, stop_on_signals
+    from herkit.runtime.state import load_resume_state, processes_of
+    from herkit.runtime.trainer import Trainer
 
     say = print if world.main else (lambda *a, **k: None)
     overrides = _overrides(args)
@@ -326,7 +326,7 @@ def _train_holding(args: argparse.Namespace, world: Any, held: contextlib.ExitSt
 
 
 def _refuse_existing_run(run_dir: Path) -> None:
-    from herkit.rundir import RunDir
+    from herkit.runtime.rundir import RunDir
 
     if RunDir(run_dir).has_checkpoint():
         raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
@@ -338,7 +338,7 @@ def _flat(config: Any) -> dict[str, Any]:
 
 def cmd_eval(args: argparse.Namespace) -> int:
     from herkit import load_policy
-    from herkit.evaluate import evaluate
+    from herkit.lab.evaluate import evaluate
 
     if args.episodes <= 0:
         raise UsageError(f"--episodes must be > 0, got {args.episodes}")
@@ -355,7 +355,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from herkit.policy import export_policy
+    from herkit.agents.policy import export_policy
 
     out = export_policy(Path(args.path), args.checkpoint, Path(args.out))
     print(f"wrote {out} ({out.stat().st_size / 1024:.0f} KB)")
@@ -363,7 +363,7 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def _render(policy: Any, out: Path, episodes: int, seed: int) -> str:
-    from herkit.render import render_episodes, write_video
+    from herkit.lab.render import render_episodes, write_video
 
     frames, outcomes = render_episodes(policy, episodes, seed)
     write_video(frames, out)
@@ -372,7 +372,7 @@ def _render(policy: Any, out: Path, episodes: int, seed: int) -> str:
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
-    from herkit import results
+    from herkit.lab import results
 
     runs = results.find_runs(args.paths)
     data = results.curves(runs, args.metric, args.x, args.band, args.facet)
@@ -383,7 +383,7 @@ def cmd_plot(args: argparse.Namespace) -> int:
 
 
 def cmd_report(args: argparse.Namespace) -> int:
-    from herkit import results
+    from herkit.lab import results
 
     rows = results.report(results.find_runs(args.paths), args.metric)
     reference = results.load_reference(args.reference) if args.reference else None
@@ -396,7 +396,7 @@ def cmd_report(args: argparse.Namespace) -> int:
 
 
 def cmd_sweep(args: argparse.Namespace) -> int:
-    from herkit import sweep
+    from herkit.lab import sweep
 
     if args.jobs is not None and args.jobs <= 0:
         raise UsageError(f"--jobs must be > 0, got {args.jobs}")
@@ -441,8 +441,8 @@ def cmd_render(args: argparse.Namespace) -> int:
 
 
 def cmd_demos(args: argparse.Namespace) -> int:
-    from herkit import demos
-    from herkit.envs import probe
+    from herkit.core.envs import probe
+    from herkit.data import demos
 
     if args.demos_command == "record":
         if args.episodes <= 0:

@@ -7,7 +7,7 @@ rows; when full, the oldest episodes make room (``fifo``), or, for full-length e
 uniformly random stored one (``random``, as Baselines' buffer did).
 
 The buffer holds no env: sampling takes the reward function as an argument and delegates
-relabelling to the pure sampler in :mod:`herkit.her`.
+relabelling to the pure sampler in :mod:`herkit.data.her`.
 """
 
 from __future__ import annotations
@@ -17,8 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from herkit.her import EpisodeRows, Transitions, sample_transitions
-from herkit.spec import EnvSpec, RewardFn
+from herkit.core.spec import EnvSpec, RewardFn
+from herkit.data.her import EpisodeRows, Transitions, sample_transitions
 
 EPISODE_KEYS = ("obs", "achieved_goal", "desired_goal", "action")
 

@@ -15,8 +15,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from herkit.errors import HerkitError
-from herkit.spec import EnvSpec, RewardFn, success_key
+from herkit.core.errors import HerkitError
+from herkit.core.spec import EnvSpec, RewardFn, success_key
 
 FETCH_IDS = ("FetchReach-v4", "FetchPush-v4", "FetchSlide-v4", "FetchPickAndPlace-v4")
 GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
@@ -103,7 +103,7 @@ def make_env(
     EnvError naming what is wrong: an unknown id, a module that does not import or register it,
     arguments the env rejects, a missing piece of the goal-env API.
 
-    ``fast_obs`` wraps gymnasium-robotics' Fetch envs in :class:`herkit.fast_fetch.FastFetchObservations`
+    ``fast_obs`` wraps gymnasium-robotics' Fetch envs in :class:`herkit.core.fast_fetch.FastFetchObservations`
     (bitwise-equal observations, faster); other envs are returned as they are.
     """
     name = check_env_id(env_id)
@@ -116,7 +116,7 @@ def make_env(
         raise EnvError(f"cannot make {env_id}{_with_kwargs(kwargs)}: {_first_line(exc)}") from None
     check_goal_env(env, env_id)
     if fast_obs:
-        from herkit.fast_fetch import FastFetchObservations, supports
+        from herkit.core.fast_fetch import FastFetchObservations, supports
 
         if supports(env):
             env = FastFetchObservations(env)
@@ -194,7 +194,7 @@ def reward_range(env: gym.Env[Any, Any], reward_fn: RewardFn, resets: int = 5) -
 
 
 def check_success_info(env: gym.Env[Any, Any], env_id: str) -> None:
-    """EnvError unless a step's info reports success under one of :data:`herkit.spec.SUCCESS_KEYS`
+    """EnvError unless a step's info reports success under one of :data:`herkit.core.spec.SUCCESS_KEYS`
     (herkit's success rates, test episodes and demos read it; without it they would all be 0)."""
     env.reset(seed=0)
     info = env.step(np.zeros(env.action_space.shape, env.action_space.dtype))[-1]

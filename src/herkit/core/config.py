@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from herkit.errors import HerkitError
+from herkit.core.errors import HerkitError
 
 ALGOS = ("ddpg", "td3", "sac", "tqc")
 REPLAY_STRATEGIES = ("future", "futureactual", "final", "episode", "none")
@@ -560,7 +560,7 @@ def make_config(overrides: dict[str, Any] | None = None, quiet: bool = False, sa
 def require_resolved(agent: AgentConfig) -> None:
     """Learners take resolved settings only: no field may still be ``auto``."""
     if any(getattr(agent, f.name) is AUTO for f in dataclasses.fields(agent)):
-        raise ValueError("the learner needs a resolved config (herkit.config.resolve)")
+        raise ValueError("the learner needs a resolved config (herkit.core.config.resolve)")
 
 
 def resolve(config: Config, horizon: int) -> Config:

@@ -8,9 +8,9 @@ from typing import Any
 
 import numpy as np
 
-from herkit.envs import env_spec, make_env
-from herkit.policy import Policy
-from herkit.rollout import EnvPool, run_many
+from herkit.agents.policy import Policy
+from herkit.core.envs import env_spec, make_env
+from herkit.runtime.rollout import EnvPool, run_many
 
 # Mixed into the seed so evaluation episodes never reuse training or test seeds.
 EVAL_SEED_SALT = 0x5EED_E7A1

@@ -7,7 +7,7 @@ from collections.abc import Callable
 import numpy as np
 import torch
 
-Reduce = Callable[[np.ndarray], np.ndarray]  # sums a statistic over processes (herkit.distributed.all_sum)
+Reduce = Callable[[np.ndarray], np.ndarray]  # sums a statistic over processes (herkit.runtime.distributed.all_sum)
 
 
 class Normalizer:

@@ -10,13 +10,13 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
-from herkit.config import HerConfig
-from herkit.errors import TrainingError
-from herkit.her import Transitions, as_rows, concat_transitions, sample_transitions
-from herkit.learner import TensorBatch
-from herkit.normalizer import InputNormalizer, Reduce
-from herkit.replay import ReplayBuffer
-from herkit.spec import RewardFn
+from herkit.agents.normalizer import InputNormalizer, Reduce
+from herkit.agents.td3 import TensorBatch
+from herkit.core.config import HerConfig
+from herkit.core.errors import TrainingError
+from herkit.core.spec import RewardFn
+from herkit.data.her import Transitions, as_rows, concat_transitions, sample_transitions
+from herkit.data.replay import ReplayBuffer
 
 
 class BatchSampler:

@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from herkit.errors import HerkitError
-from herkit.logger import read_progress
+from herkit.core.errors import HerkitError
+from herkit.runtime.logger import read_progress
 
 # Two-sided 95% Student t quantiles by degrees of freedom (1..30); beyond, the normal 1.96.
 _T95 = [

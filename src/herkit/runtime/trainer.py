@@ -7,12 +7,12 @@ those new episodes, then ``batches_per_cycle`` learner updates at batch
 epoch: ``workers x test_rollouts`` deterministic test episodes, one CSV row,
 checkpoints.
 
-A stop request (Ctrl-C, SIGTERM: :mod:`herkit.signals`) stops at the next cycle
+A stop request (Ctrl-C, SIGTERM: :mod:`herkit.runtime.signals`) stops at the next cycle
 boundary with a checkpoint of the exact state there; ``--resume`` continues from
 it. A SIGKILL loses at most the epoch in progress: the last epoch-end checkpoint
 resumes exactly.
 
-Under torchrun each process trains its share of the workers (herkit.distributed);
+Under torchrun each process trains its share of the workers (herkit.runtime.distributed);
 the ranks agree at every cycle boundary whether to stop, so they checkpoint together.
 """
 
@@ -31,25 +31,33 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from herkit import demos, distributed
-from herkit.batches import BatchSampler
-from herkit.checkpoint import CheckpointError
-from herkit.collect import Collector
-from herkit.config import Config, ConfigError, resolve
-from herkit.distributed import SINGLE, World
-from herkit.envs import probe
-from herkit.errors import TrainingError
-from herkit.learner import make_learner
-from herkit.logger import TensorBoard, summary_line, write_progress
-from herkit.machine import available_cores, resolve_device
-from herkit.normalizer import InputNormalizer
-from herkit.policy import Policy
-from herkit.replay import ReplayBuffer
-from herkit.rollout import EnvPool, Exploration, PolicySampling, WorkerError, default_rollout_processes, run_many
-from herkit.rundir import RunDir
-from herkit.signals import Interrupted, StopRequest
-from herkit.state import Checkpoints
-from herkit.timing import Timers
+from herkit.agents.normalizer import InputNormalizer
+from herkit.agents.policy import Policy
+from herkit.agents.td3 import make_learner
+from herkit.core.config import Config, ConfigError, resolve
+from herkit.core.envs import probe
+from herkit.core.errors import TrainingError
+from herkit.core.machine import available_cores, resolve_device
+from herkit.core.timing import Timers
+from herkit.data import demos
+from herkit.data.batches import BatchSampler
+from herkit.data.replay import ReplayBuffer
+from herkit.runtime import distributed
+from herkit.runtime.checkpoint import CheckpointError
+from herkit.runtime.collect import Collector
+from herkit.runtime.distributed import SINGLE, World
+from herkit.runtime.logger import TensorBoard, summary_line, write_progress
+from herkit.runtime.rollout import (
+    EnvPool,
+    Exploration,
+    PolicySampling,
+    WorkerError,
+    default_rollout_processes,
+    run_many,
+)
+from herkit.runtime.rundir import RunDir
+from herkit.runtime.signals import Interrupted, StopRequest
+from herkit.runtime.state import Checkpoints
 
 STREAMS = ("sample", "explore", "env", "test")
 
@@ -357,7 +365,7 @@ class Trainer:
     def run(self, stop: StopRequest | None = None) -> list[dict[str, Any]]:
         """Train to ``epochs`` (or ``stop_at_success``); returns the progress rows.
 
-        ``stop``: set by a signal handler (:func:`herkit.signals.stop_on_signals`) to stop at the next
+        ``stop``: set by a signal handler (:func:`herkit.runtime.signals.stop_on_signals`) to stop at the next
         cycle boundary with a checkpoint. Raises Interrupted / TrainingError.
         """
         self.stop = stop if stop is not None else self.stop

@@ -21,10 +21,10 @@ from typing import Any, Protocol
 import torch
 from torch import nn
 
-from herkit import losses
-from herkit.config import AgentConfig, ConfigError, DemoConfig, noise_dims, require_resolved
-from herkit.networks import Actor, Critics
-from herkit.spec import EnvSpec
+from herkit.agents import losses
+from herkit.agents.networks import Actor, Critics
+from herkit.core.config import AgentConfig, ConfigError, DemoConfig, noise_dims, require_resolved
+from herkit.core.spec import EnvSpec
 
 
 @contextmanager
@@ -132,7 +132,7 @@ def load_component_states(learner: Any, names: tuple[str, ...], state: dict[str,
 
 
 class Learns(Protocol):
-    """What the trainer needs of a learner (DDPG / TD3 here, SAC / TQC in :mod:`herkit.sac`)."""
+    """What the trainer needs of a learner (DDPG / TD3 here, SAC / TQC in :mod:`herkit.agents.sac`)."""
 
     generator: torch.Generator
     updates: int
@@ -160,9 +160,9 @@ def make_learner(
     demos: DemoConfig | None = None,
     workers: int = 1,
 ) -> Learns:
-    """The learner of ``config.algo``: this module's for DDPG and TD3, :mod:`herkit.sac`'s for SAC and TQC."""
+    """The learner of ``config.algo``: this module's for DDPG and TD3, :mod:`herkit.agents.sac`'s for SAC and TQC."""
     if config.algo in ("sac", "tqc"):
-        from herkit.sac import SoftLearner
+        from herkit.agents.sac import SoftLearner
 
         return SoftLearner(spec, config, device, seed, grad_hook=grad_hook, demos=demos, workers=workers)
     return Learner(spec, config, device, seed, grad_hook=grad_hook, demos=demos, workers=workers)

@@ -1,7 +1,7 @@
 """Demonstration sets: recording, the Minari format, the Baselines .npz import, checks.
 
 A demo set is a batch of whole episodes in the time-index convention of
-:mod:`herkit.her`, plus per-episode success and the epoch it was recorded in.
+:mod:`herkit.data.her`, plus per-episode success and the epoch it was recorded in.
 On disk it is a Minari dataset (Farama's offline-RL format, HDF5 underneath):
 observations as the env's Dict space with T + 1 rows per episode, actions,
 rewards, and ``infos["is_success"]``; herkit's own facts (env id, source run
@@ -24,11 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from herkit.errors import HerkitError
-from herkit.policy import Policy
-from herkit.replay import EPISODE_KEYS, episode_shapes
-from herkit.rollout import EpisodeBatch
-from herkit.spec import EnvSpec, RewardFn, success_key, success_of
+from herkit.agents.policy import Policy
+from herkit.core.errors import HerkitError
+from herkit.core.spec import EnvSpec, RewardFn, success_key, success_of
+from herkit.data.replay import EPISODE_KEYS, episode_shapes
+from herkit.runtime.rollout import EpisodeBatch
 
 FORMAT = "herkit-demos/1"
 
@@ -276,7 +276,7 @@ def _minari_data_path(source: str) -> Path:
 
 
 def _minari_success(infos: Any) -> bool:
-    """A Minari episode's success: its infos' success key (herkit.spec.success_key) at the last step."""
+    """A Minari episode's success: its infos' success key (herkit.core.spec.success_key) at the last step."""
     key = success_key(infos) if isinstance(infos, dict) else None
     return bool(np.asarray(infos[key])[-1]) if key else False
 
@@ -450,8 +450,8 @@ def record_checkpoint(
     """``herkit demos record``: ``episodes`` successful episodes of a run's (or checkpoint's) policy,
     with the source and the checkpoint's epoch in the metadata; also returns the attempts it took and
     the policy's env spec."""
-    from herkit import checkpoint
-    from herkit.rundir import resolve_checkpoint
+    from herkit.runtime import checkpoint
+    from herkit.runtime.rundir import resolve_checkpoint
 
     ckpt = resolve_checkpoint(path, which)
     state = checkpoint.load(ckpt)
@@ -477,9 +477,9 @@ def record_from_policy(
 
     Raises DemoError if ``max_attempts`` (default 20 x episodes) pass first.
     """
-    from herkit.envs import probe
-    from herkit.evaluate import EVAL_SEED_SALT
-    from herkit.rollout import EnvPool, run_episodes
+    from herkit.core.envs import probe
+    from herkit.lab.evaluate import EVAL_SEED_SALT
+    from herkit.runtime.rollout import EnvPool, run_episodes
 
     spec, reward_fn = probe(policy.env_id, policy.spec.env_kwargs)
     limit = max_attempts if max_attempts is not None else 20 * episodes

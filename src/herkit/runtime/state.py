@@ -10,13 +10,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from herkit import checkpoint, distributed
-from herkit.checkpoint import CheckpointError
-from herkit.config import Config, from_dict
-from herkit.distributed import SINGLE, World
-from herkit.errors import TrainingError
-from herkit.replay import ReplayBuffer
-from herkit.rundir import RunDir
+from herkit.core.config import Config, from_dict
+from herkit.core.errors import TrainingError
+from herkit.data.replay import ReplayBuffer
+from herkit.runtime import checkpoint, distributed
+from herkit.runtime.checkpoint import CheckpointError
+from herkit.runtime.distributed import SINGLE, World
+from herkit.runtime.rundir import RunDir
 
 
 class Checkpoints:

@@ -36,9 +36,9 @@ from typing import Any
 import torch
 from torch import nn
 
-from herkit import losses
-from herkit.config import AgentConfig, DemoConfig, require_resolved
-from herkit.learner import (
+from herkit.agents import losses
+from herkit.agents.networks import Critics, GaussianActor
+from herkit.agents.td3 import (
     GradHook,
     TensorBatch,
     behaviour_cloning,
@@ -49,8 +49,8 @@ from herkit.learner import (
     return_range,
     soft_update,
 )
-from herkit.networks import Critics, GaussianActor
-from herkit.spec import EnvSpec
+from herkit.core.config import AgentConfig, DemoConfig, require_resolved
+from herkit.core.spec import EnvSpec
 
 
 class SoftLearner:

@@ -16,10 +16,10 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from herkit.envs import EnvSpec, make_env
-from herkit.errors import FaultError
-from herkit.spec import success_of
-from herkit.timing import Timers
+from herkit.core.envs import EnvSpec, make_env
+from herkit.core.errors import FaultError
+from herkit.core.spec import success_of
+from herkit.core.timing import Timers
 
 Seeds = Sequence[int] | np.ndarray
 # obs, reward, terminated, truncated, success (spec.success_of): one row per env
@@ -89,8 +89,8 @@ def _collect_in_worker(envs: _Envs, cache: dict[str, Any], data: tuple[Any, ...]
     """Run exploring episodes with the policy the parent sent (the ``overlap`` mode)."""
     import torch
 
-    from herkit.envs import env_spec
-    from herkit.policy import Policy
+    from herkit.agents.policy import Policy
+    from herkit.core.envs import env_spec
 
     arrays, seeds, explore_seed, exploration = data
     policy_state = _map_tensors(arrays, torch.from_numpy, np.ndarray)
@@ -309,7 +309,7 @@ def behaviour(
 
 @dataclass(frozen=True)
 class EpisodeBatch:
-    """Episodes in the time-index convention of :mod:`herkit.her` (arrays padded to the time limit,
+    """Episodes in the time-index convention of :mod:`herkit.data.her` (arrays padded to the time limit,
     with ``lengths`` and ``terminated`` per episode), plus outcomes."""
 
     episodes: dict[str, np.ndarray]

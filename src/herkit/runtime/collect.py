@@ -11,10 +11,10 @@ from typing import Any
 
 import numpy as np
 
-from herkit.policy import Policy
-from herkit.rollout import EnvPool, EpisodeBatch, Exploration, PolicySampling, behaviour, run_episodes
-from herkit.spec import EnvSpec
-from herkit.timing import Timers
+from herkit.agents.policy import Policy
+from herkit.core.spec import EnvSpec
+from herkit.core.timing import Timers
+from herkit.runtime.rollout import EnvPool, EpisodeBatch, Exploration, PolicySampling, behaviour, run_episodes
 
 
 class Collector:

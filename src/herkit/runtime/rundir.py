@@ -32,11 +32,11 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from herkit.checkpoint import CheckpointError
-from herkit.config import Config, describe
-from herkit.errors import UsageError
-from herkit.files import atomic_write_text
-from herkit.spec import EnvSpec
+from herkit.core.config import Config, describe
+from herkit.core.errors import UsageError
+from herkit.core.files import atomic_write_text
+from herkit.core.spec import EnvSpec
+from herkit.runtime.checkpoint import CheckpointError
 
 CHECKPOINTS = "checkpoints"
 EXPORTED_POLICY = "policy.pt"  # a restored run's `herkit export` of its latest checkpoint

@@ -41,11 +41,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from herkit.config import PRESETS, ConfigError, flatten, make_config, toml_value
-from herkit.errors import EXIT_SIGINT, EXIT_SIGTERM, HerkitError
-from herkit.logger import read_progress
-from herkit.machine import CORES_VARIABLE, available_cores
-from herkit.rundir import RunDir
+from herkit.core.config import PRESETS, ConfigError, flatten, make_config, toml_value
+from herkit.core.errors import EXIT_SIGINT, EXIT_SIGTERM, HerkitError
+from herkit.core.machine import CORES_VARIABLE, available_cores
+from herkit.runtime.logger import read_progress
+from herkit.runtime.rundir import RunDir
 
 RUN_INFO = "sweep_run.json"
 # Exit statuses of a training stopped by SIGINT / SIGTERM: herkit train's own, or the signal's.
@@ -166,7 +166,7 @@ def load(
     """Parse and check a spec: every env exists, every setting is known, demo dependencies are acyclic.
     ``seeds``: only these of the spec's seeds; ``variants_only``: only these variants and the teachers
     they take demos from (a sweep run in parts; each run's settings are those of the whole spec)."""
-    from herkit.envs import EnvError, probe
+    from herkit.core.envs import EnvError, probe
 
     spec = _read_spec(path)
     head = spec.get("sweep", {})

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from herkit.errors import HerkitError
-from herkit.policy import Policy
-from herkit.spec import success_of
+from herkit.agents.policy import Policy
+from herkit.core.errors import HerkitError
+from herkit.core.spec import success_of
 
 BACKEND_PACKAGES = {
     "egl": "libegl1 and libgl1-mesa-dri (Debian: apt-get install libegl1 libgl1-mesa-dri)",
@@ -47,7 +47,7 @@ def _caption(frame: np.ndarray, text: str, ok: bool) -> np.ndarray:
 
 def render_episodes(policy: Policy, episodes: int, seed: int = 0) -> tuple[list[np.ndarray], list[bool]]:
     """Frames of ``episodes`` deterministic episodes and their success (is_success at the last step)."""
-    from herkit.envs import make_env
+    from herkit.core.envs import make_env
 
     backend = os.environ.setdefault("MUJOCO_GL", "egl")
     camera = {"default_camera_config": FETCH_CAMERA} if policy.env_id.split(":")[-1].startswith("Fetch") else {}

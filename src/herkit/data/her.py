@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from herkit.spec import RewardFn
+from herkit.core.spec import RewardFn
 
 
 @dataclass(frozen=True)
@@ -132,7 +132,7 @@ def sample_transitions(
 
     Terminal transitions: the last of an episode the env terminated, with its own goal. The env's
     termination belongs to that goal, so with ``success_reward`` (given for an env that ends its
-    episodes on success, :attr:`herkit.spec.EnvSpec.ends_on_success`) a relabelled transition is
+    episodes on success, :attr:`herkit.core.spec.EnvSpec.ends_on_success`) a relabelled transition is
     terminal instead when it reaches its new goal (``reward == success_reward``; first-visit success,
     as spitis/mrl): every reached goal then ends the episode alike, whatever its goal.
     """

@@ -11,9 +11,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from herkit.networks import Actor, GaussianActor
-from herkit.normalizer import InputNormalizer
-from herkit.spec import EnvSpec
+from herkit.agents.networks import Actor, GaussianActor
+from herkit.agents.normalizer import InputNormalizer
+from herkit.core.spec import EnvSpec
 
 SINGLE_THREAD_BATCH = 64  # batches up to this size act on one torch thread
 
@@ -116,8 +116,8 @@ class Policy:
 def load_policy(path: str | Path, which: str = "best", device: str = "cpu") -> Policy:
     """Load the deterministic Policy of a run directory (``best`` or ``latest``), a checkpoint file,
     or a policy file written by ``herkit export``."""
-    from herkit import checkpoint
-    from herkit.rundir import resolve_checkpoint
+    from herkit.runtime import checkpoint
+    from herkit.runtime.rundir import resolve_checkpoint
 
     state = checkpoint.load(resolve_checkpoint(path, which))
     return Policy.from_state_dict(state["policy"], device)
@@ -128,9 +128,10 @@ def export_policy(path: Path, which: str, out: Path) -> Path:
     normaliser statistics, env spec and where it came from; no optimiser state, no buffer."""
     import io
 
-    from herkit import __version__, checkpoint
-    from herkit.files import atomic_write
-    from herkit.rundir import resolve_checkpoint
+    from herkit import __version__
+    from herkit.core.files import atomic_write
+    from herkit.runtime import checkpoint
+    from herkit.runtime.rundir import resolve_checkpoint
 
     ckpt = resolve_checkpoint(path, which)
     state = checkpoint.load(ckpt)

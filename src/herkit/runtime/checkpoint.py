@@ -22,8 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from herkit.errors import HerkitError
-from herkit.files import atomic_write, atomic_write_text, fsync_dir, sha256_file
+from herkit.core.errors import HerkitError
+from herkit.core.files import atomic_write, atomic_write_text, fsync_dir, sha256_file
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"

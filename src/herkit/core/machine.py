@@ -5,7 +5,7 @@ from __future__ import annotations
 import os
 from typing import TYPE_CHECKING
 
-from herkit.config import ConfigError
+from herkit.core.config import ConfigError
 
 if TYPE_CHECKING:
     import torch

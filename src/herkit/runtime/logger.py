@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from herkit.files import atomic_write_text
+from herkit.core.files import atomic_write_text
 
 COLUMNS = (
     "epoch",
