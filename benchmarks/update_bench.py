@@ -24,7 +24,7 @@ from pathlib import Path
 import torch
 
 from herkit.agents import losses
-from herkit.agents.td3 import Learns, TensorBatch, make_learner
+from herkit.agents.base import LearnerBase, TensorBatch, make_learner
 from herkit.core.config import make_config, resolve
 from herkit.core.envs import EnvSpec
 
@@ -49,7 +49,7 @@ def random_batch(batch: int, device: torch.device, demo_rows: int = 0) -> Tensor
 FUSED_QUANTILE_HUBER_LOSS = losses.quantile_huber_loss
 
 
-def time_updates(learner: Learns, batch: TensorBatch, n: int, device: torch.device, algo: str = "td3") -> float:
+def time_updates(learner: LearnerBase, batch: TensorBatch, n: int, device: torch.device, algo: str = "td3") -> float:
     def sync() -> None:
         if device.type == "cuda":
             torch.cuda.synchronize()

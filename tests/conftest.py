@@ -85,7 +85,7 @@ def tensor_batch(n: int = 64, seed: int = 0, in_dim: int = 5, action_dim: int = 
     ``n_demo``, its last rows are marked as demo rows."""
     import torch
 
-    from herkit.agents.td3 import TensorBatch
+    from herkit.agents.base import TensorBatch
 
     g = torch.Generator().manual_seed(seed)
     is_demo = None

@@ -85,3 +85,8 @@ gym.register("PointGoalEndsOnSuccess-v0", entry_point=PointGoalEnv, max_episode_
              kwargs={"terminate_on_success": True})  # fmt: skip
 gym.register("NotAGoal-v0", entry_point=NotAGoalEnv, max_episode_steps=20)
 gym.register("WrongKeys-v0", entry_point=WrongKeysEnv, max_episode_steps=20)
+
+
+def make_point_goal(**kwargs: Any) -> gym.Env:
+    """An env factory nobody registered, for ``herkit.train(env=make_point_goal)``: the env with its time limit."""
+    return gym.wrappers.TimeLimit(PointGoalEnv(**kwargs), max_episode_steps=20)

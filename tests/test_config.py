@@ -165,7 +165,7 @@ def test_toml_and_yaml_files(tmp_path):
 def test_describe_round_trips_through_toml(tmp_path):
     c = resolve(make_config({"algo": "ddpg", "seed": 9}), 50)
     text = describe(c)
-    assert "# ddpg | td3" in text and "polyak = 0.95" in text
+    assert "# ddpg: " in text and " | td3: " in text and "polyak = 0.95" in text
     path = tmp_path / "resolved.toml"
     path.write_text(text)
     assert resolve(make_config(load_file(path)), 50) == c

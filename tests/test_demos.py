@@ -8,13 +8,14 @@ import pytest
 import torch
 
 from herkit.agents import losses
-from herkit.agents.td3 import Learner, TensorBatch
+from herkit.agents.base import TensorBatch
+from herkit.agents.td3 import DeterministicLearner as Learner
 from herkit.cli import main
 from herkit.core.config import ConfigError, make_config, resolve
 from herkit.core.envs import EnvSpec, make_env, probe
 from herkit.data import demos
 from herkit.data.demos import DemoError
-from herkit.runtime.rollout import EpisodeBatch
+from herkit.data.episodes import EpisodeBatch
 from tests.conftest import QUICK, column, run_herkit
 
 REACH = EnvSpec("FetchReach-v4", 10, 3, 4, 1.0, 50)

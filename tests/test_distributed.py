@@ -12,8 +12,9 @@ import torch
 import torch.distributed as dist
 import torch.multiprocessing as mp
 
+from herkit.agents.base import TensorBatch
 from herkit.agents.normalizer import InputNormalizer
-from herkit.agents.td3 import Learner, TensorBatch
+from herkit.agents.td3 import DeterministicLearner as Learner
 from herkit.core.config import make_config, resolve
 from herkit.core.envs import EnvSpec
 from herkit.runtime import distributed

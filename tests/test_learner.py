@@ -11,7 +11,8 @@ import copy
 import pytest
 import torch
 
-from herkit.agents.td3 import Learner, TensorBatch
+from herkit.agents.base import TensorBatch
+from herkit.agents.td3 import DeterministicLearner as Learner
 from herkit.core.config import ConfigError, make_config, resolve
 from herkit.core.spec import EnvSpec
 from tests.conftest import tensor_batch

@@ -5,9 +5,10 @@ import time
 import numpy as np
 import pytest
 
+from herkit.agents.exploration import Exploration
 from herkit.core.envs import EnvError, env_spec, make_env, probe
 from herkit.data.replay import ReplayBuffer
-from herkit.runtime.rollout import EnvPool, Exploration, WorkerError, run_episodes
+from herkit.runtime.rollout import EnvPool, WorkerError, run_episodes
 
 
 def random_act(spec, seed=0):

@@ -10,10 +10,10 @@ import pytest
 import torch
 
 from herkit.agents import losses
+from herkit.agents.base import TensorBatch, make_learner
 from herkit.agents.normalizer import InputNormalizer
 from herkit.agents.policy import Policy
 from herkit.agents.sac import SoftLearner
-from herkit.agents.td3 import TensorBatch, make_learner
 from herkit.core.config import make_config, resolve
 from herkit.core.spec import EnvSpec
 from tests.test_learner import CLIP, batch

@@ -7,7 +7,6 @@ training faults exit 1; Ctrl-C exits 130 and SIGTERM 143, after a checkpoint.
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import os
 import signal
@@ -225,115 +224,30 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def cmd_train(args: argparse.Namespace) -> int:
-    from herkit.runtime import distributed
-
-    world = distributed.from_env()  # several processes under torchrun, else one
-    if world.size > 1:
-        distributed.init(world, distributed.device_for(world, getattr(args, "device", None) or "auto"))
-    clean = False
-    try:
-        code = _train(args, world)
-        clean = True
-        return code
-    finally:
-        distributed.shutdown(clean)
-
-
-def _train(args: argparse.Namespace, world: Any) -> int:
-    """Train (or resume); the process that writes the run holds its directory's lock to the end."""
-    with contextlib.ExitStack() as held:
-        return _train_holding(args, world, held)
-
-
-def _train_holding(args: argparse.Namespace, world: Any, held: contextlib.ExitStack) -> int:
-    from herkit.core.config import describe, load_file, make_config, resolve, resumable_fields
+    """``herkit train``: :func:`herkit.train` / :func:`herkit.resume` with the command line's settings."""
+    from herkit.core.config import describe, load_file, make_config, resolve
     from herkit.core.envs import probe
-    from herkit.runtime import distributed
-    from herkit.runtime.rundir import RunDir, default_run_dir
-    from herkit.runtime.signals import Interrupted, stop_on_signals
-    from herkit.runtime.state import load_resume_state, processes_of
-    from herkit.runtime.trainer import Trainer
+    from herkit.runtime import api
+    from herkit.runtime.signals import Interrupted
 
-    say = print if world.main else (lambda *a, **k: None)
+    say = lambda line: print(line, flush=True)  # noqa: E731  (herkit.train silences the ranks but 0)
     overrides = _overrides(args)
-    if args.resume:
-        if args.config:
-            raise UsageError("--resume takes the run's saved config; do not pass --config")
-        allowed = resumable_fields()
-        fixed = sorted(set(overrides) - allowed)
-        if fixed:
-            raise UsageError(f"--resume cannot change {', '.join(fixed)} (only {', '.join(sorted(allowed))})")
-        run_dir = Path(args.resume)
-        if world.size == 1 and (n := processes_of(run_dir)) > 1:  # a --processes run: start its ranks again
-            return distributed.launch(n, args.argv)
-        if world.main:  # before loading anything: a second resume of a run still training stops here
-            held.enter_context(RunDir(run_dir).lock())
-        saved, state = load_resume_state(run_dir, world)
-        config = make_config({**_flat(saved), **overrides}, quiet=True, saved=True)
-        trainer = Trainer(config, run_dir, resume_state=state, world=world)
-        say(f"resuming {run_dir} after epoch {trainer.progress.epoch} (cycle {trainer.progress.cycle})", flush=True)
-    else:
-        file_overrides = load_file(args.config) if args.config else {}
-        config = make_config({**file_overrides, **overrides})
-        if args.print_config:
-            spec, _ = probe(config.env.env_id, config.env.env_kwargs)
-            print(describe(resolve(config, spec.horizon)))
-            return 0
-        # Rank 0 names the run (the default name has a time stamp); the others write under it too.
-        chosen = config.train.run_dir
-        run_dir = distributed.broadcast_object(Path(chosen) if chosen else default_run_dir(config))
-        _refuse_existing_run(run_dir)
-        if world.size == 1 and config.train.processes > 1:
-            spec, _ = probe(config.env.env_id, config.env.env_kwargs)  # bad settings fail here, not in every rank
-            resolve(config, spec.horizon)
-            # Every rank must write under the same name, so a default one is fixed here.
-            out = [] if chosen else ["--out", str(run_dir)]
-            return distributed.launch(config.train.processes, [*args.argv, *out])
-        trainer = Trainer(config, run_dir, world=world)
-        if world.main:
-            held.enter_context(RunDir(run_dir).lock())
-            _refuse_existing_run(run_dir)  # again: another process may have started it since
-    if world.main:
-        trainer.write_run_files(args.argv)
-    cfg = trainer.config
-    processes = f", {world.size} processes" if world.size > 1 else ""
-    preset = f", preset {cfg.train.preset}" if cfg.train.preset != "paper" else ""
-    say(
-        f"herkit {__version__}: {cfg.agent.algo.upper()}+HER on {cfg.env.env_id}, {cfg.train.epochs} epochs x "
-        f"{cfg.train.cycles} cycles, workers {cfg.train.workers} (batch {cfg.total_batch_size}{processes}), "
-        f"{cfg.agent.precision}{preset}, device {trainer.device}, seed {cfg.train.seed}\nrun directory: {run_dir}",
-        flush=True,
-    )
+    run_dir = Path(args.resume) if args.resume else None
     try:
-        with stop_on_signals(echo=lambda line: say(line, flush=True)) as stop:
-            rows = trainer.run(stop)
-    except Interrupted as stopped:
-        say(
-            f"stopped by {stopped}; checkpoint written to {RunDir(run_dir).latest()}; "
-            f"continue with: herkit train --resume {run_dir}",
-            file=sys.stderr,
-        )
+        if run_dir is not None:
+            if args.config:
+                raise UsageError("--resume takes the run's saved config; do not pass --config")
+            run = api.continue_run(run_dir, overrides, argv=args.argv, echo=say)
+        else:
+            config = make_config({**(load_file(args.config) if args.config else {}), **overrides})
+            if args.print_config:
+                spec, _ = probe(config.env.env_id, config.env.env_kwargs)
+                print(describe(resolve(config, spec.horizon)))
+                return 0
+            run = api.start(config, overrides, argv=args.argv, echo=say)
+    except Interrupted as stopped:  # herkit.train said where its checkpoint is and how to continue
         return EXIT_SIGTERM if stopped.signum == signal.SIGTERM else EXIT_SIGINT
-    if rows:
-        best = max(reversed(rows), key=lambda r: r["test/success_rate"])  # the latest of ties, as best.pt
-        if trainer.solved():
-            say(f"reached test success {cfg.train.stop_at_success} at epoch {rows[-1]['epoch']}: stopping")
-        say(
-            f"done: final test success {rows[-1]['test/success_rate']:.3f}, best {best['test/success_rate']:.3f} "
-            f"(epoch {best['epoch']}), {rows[-1]['wall_s']:.0f} s; run written to {run_dir}"
-        )
-    return 0
-
-
-def _refuse_existing_run(run_dir: Path) -> None:
-    from herkit.runtime.rundir import RunDir
-
-    if RunDir(run_dir).has_checkpoint():
-        raise UsageError(f"{run_dir} already holds a run; use --resume {run_dir} or another --out")
-
-
-def _flat(config: Any) -> dict[str, Any]:
-    return {k: v for section in config.to_dict().values() for k, v in section.items()}
+    return 0 if run is not None else EXIT_FAULT
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
@@ -355,7 +269,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
 
 def cmd_export(args: argparse.Namespace) -> int:
-    from herkit.agents.policy import export_policy
+    from herkit.runtime.policies import export_policy
 
     out = export_policy(Path(args.path), args.checkpoint, Path(args.out))
     print(f"wrote {out} ({out.stat().st_size / 1024:.0f} KB)")

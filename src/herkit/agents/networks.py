@@ -26,6 +26,9 @@ def _fp32(x: torch.Tensor) -> tuple[torch.Tensor, torch.autocast]:
 class Actor(nn.Module):
     """pi(input) = max_action * tanh(MLP(input)): the deterministic policy of DDPG and TD3."""
 
+    kind = "deterministic"  # the name a registry entry and a saved policy give this actor
+    stochastic = False  # whether it has a distribution to sample (``distribution``)
+
     def __init__(
         self, in_dim: int, action_dim: int, hidden_size: int, hidden_layers: int, max_action: float, outputs: int = 1
     ) -> None:
@@ -70,6 +73,9 @@ class GaussianActor(Actor):
     """The tanh-squashed Gaussian policy of SAC and TQC: the MLP gives the mean and log std of u,
     the action is max_action * tanh(u); ``forward`` is the deterministic action max_action * tanh(mean)."""
 
+    kind = "gaussian"
+    stochastic = True
+
     def __init__(self, in_dim: int, action_dim: int, hidden_size: int, hidden_layers: int, max_action: float) -> None:
         super().__init__(in_dim, action_dim, hidden_size, hidden_layers, max_action, outputs=2)
 
@@ -80,6 +86,9 @@ class GaussianActor(Actor):
 
     def forward(self, inputs: torch.Tensor) -> torch.Tensor:
         return self.max_action * torch.tanh(self.distribution(inputs)[0])
+
+
+ACTORS: dict[str, type[Actor]] = {cls.kind: cls for cls in (Actor, GaussianActor)}
 
 
 class EnsembleLinear(nn.Module):

@@ -1,17 +1,17 @@
 """The one Policy object: actor + normaliser stats, used by training rollouts,
-evaluation, demo recording, rendering and :func:`herkit.load_policy`."""
+evaluation, demo recording, rendering and :func:`herkit.load_policy` (which reads one from a file:
+:mod:`herkit.runtime.policies`)."""
 
 from __future__ import annotations
 
 import dataclasses
 from collections.abc import Mapping
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-from herkit.agents.networks import Actor, GaussianActor
+from herkit.agents.networks import ACTORS, Actor, GaussianActor
 from herkit.agents.normalizer import InputNormalizer
 from herkit.core.spec import EnvSpec
 
@@ -45,9 +45,9 @@ class Policy:
     @torch.no_grad()
     def sample(self, obs: np.ndarray, goal: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """Batched actions sampled from a stochastic (SAC / TQC) policy, the noise drawn from ``rng``."""
-        if not isinstance(self.actor, GaussianActor):
-            raise TypeError("sample() needs a stochastic policy (sac, tqc); DDPG and TD3 explore with noise")
         actor = self.actor
+        if not isinstance(actor, GaussianActor):
+            raise TypeError("sample() needs a stochastic policy (tanh-Gaussian); deterministic ones explore with noise")
         mean, log_std = (x.cpu().numpy().astype(np.float64) for x in self._run(actor.distribution, obs, goal))
         u = mean + np.exp(log_std) * rng.standard_normal(mean.shape)
         return (actor.max_action * np.tanh(u)).astype(np.float32)
@@ -84,7 +84,7 @@ class Policy:
             "spec": dataclasses.asdict(self.spec),
             "hidden_size": self.actor.net[0].out_features,
             "hidden_layers": (len(self.actor.net) - 1) // 2,
-            "actor_kind": "gaussian" if isinstance(self.actor, GaussianActor) else "deterministic",
+            "actor_kind": self.actor.kind,
             "clip_obs": self.normalizer.clip_obs,
             "norm_eps": self.normalizer.obs.eps,
             "clip_norm": self.normalizer.obs.clip,
@@ -96,7 +96,7 @@ class Policy:
     def from_state_dict(cls, state: Mapping[str, Any], device: torch.device | str = "cpu") -> Policy:
         spec = EnvSpec(**state["spec"])
         device = torch.device(device)
-        kind = GaussianActor if state.get("actor_kind") == "gaussian" else Actor
+        kind = ACTORS[state.get("actor_kind", Actor.kind)]
         actor = kind(
             spec.obs_dim + spec.goal_dim,
             spec.action_dim,
@@ -111,50 +111,3 @@ class Policy:
         )
         normalizer.load_state_dict(state["normalizer"])
         return cls(actor, normalizer, spec, device)
-
-
-def load_policy(path: str | Path, which: str = "best", device: str = "cpu") -> Policy:
-    """Load the deterministic Policy of a run directory (``best`` or ``latest``), a checkpoint file,
-    or a policy file written by ``herkit export``."""
-    from herkit.runtime import checkpoint
-    from herkit.runtime.rundir import resolve_checkpoint
-
-    state = checkpoint.load(resolve_checkpoint(path, which))
-    return Policy.from_state_dict(state["policy"], device)
-
-
-def export_policy(path: Path, which: str, out: Path) -> Path:
-    """Write the policy of a run's ``which`` checkpoint (or of a checkpoint file) to ``out``: actor,
-    normaliser statistics, env spec and where it came from; no optimiser state, no buffer."""
-    import io
-
-    from herkit import __version__
-    from herkit.core.files import atomic_write
-    from herkit.runtime import checkpoint
-    from herkit.runtime.rundir import resolve_checkpoint
-
-    ckpt = resolve_checkpoint(path, which)
-    state = checkpoint.load(ckpt)
-    progress = state.get("progress", {})
-    rows = progress.get("rows") or []
-    epoch = progress.get("epoch")
-    row: dict[str, Any] = next((r for r in rows if r.get("epoch") == epoch), {})
-    exported = {
-        "format_version": checkpoint.FORMAT_VERSION,
-        "herkit_version": __version__,
-        "env_id": state["policy"]["spec"]["env_id"],
-        "policy": state["policy"],
-        "progress": {"epoch": epoch},
-        "config": {"agent": {"algo": state.get("config", {}).get("agent", {}).get("algo", "?")}},
-        "exported_from": {
-            "checkpoint": str(ckpt),
-            "epoch": epoch,
-            "test_success_rate": row.get("test/success_rate"),
-            "herkit_version": state.get("herkit_version"),
-        },
-    }
-    out.parent.mkdir(parents=True, exist_ok=True)
-    buf = io.BytesIO()
-    torch.save(exported, buf)
-    atomic_write(out, lambda f: f.write(buf.getvalue()))
-    return out

@@ -28,61 +28,27 @@ Where herkit differs from SB3's SAC and sb3-contrib's TQC, on purpose:
 
 from __future__ import annotations
 
-import copy
 import math
-from contextlib import nullcontext
 from typing import Any
 
 import torch
 from torch import nn
 
 from herkit.agents import losses
-from herkit.agents.networks import Critics, GaussianActor
-from herkit.agents.td3 import (
-    GradHook,
-    TensorBatch,
-    behaviour_cloning,
-    component_states,
-    frozen,
-    load_component_states,
-    optimizer_step,
-    return_range,
-    soft_update,
-)
-from herkit.core.config import AgentConfig, DemoConfig, require_resolved
-from herkit.core.spec import EnvSpec
+from herkit.agents.base import LearnerBase, TensorBatch, behaviour_cloning, frozen
 
 
-class SoftLearner:
-    """SAC (``algo = "sac"``) or TQC (``"tqc"``): a tanh-Gaussian actor, critics, their targets and the
-    entropy temperature, and one update step."""
+class SoftLearner(LearnerBase):
+    """SAC, or TQC with ``quantile``: a tanh-Gaussian actor, critics, their targets (no target actor) and
+    the entropy temperature, and one update step."""
 
-    def __init__(
-        self,
-        spec: EnvSpec,
-        config: AgentConfig,
-        device: torch.device,
-        seed: int,
-        grad_hook: GradHook | None = None,
-        demos: DemoConfig | None = None,
-        workers: int = 1,
-    ) -> None:
-        require_resolved(config)
-        self.config, self.spec, self.device = config, spec, device
-        self.demos, self.workers, self.grad_hook = demos, workers, grad_hook
-        self.quantile = config.algo == "tqc"
-        torch.manual_seed(seed)
-        in_dim = spec.obs_dim + spec.goal_dim
-        self.actor = GaussianActor(in_dim, spec.action_dim, config.hidden_size, config.hidden_layers, spec.max_action)
-        self.actor.to(device)
-        self.critic = Critics(
-            in_dim, spec.action_dim, config.hidden_size, config.hidden_layers, spec.max_action, config.n_critics,
-            outputs=config.n_quantiles if self.quantile else 1,
-        ).to(device)  # fmt: skip
-        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
-        fused = device.type in ("cpu", "cuda")
-        self.actor_opt = torch.optim.Adam(self.actor.parameters(), lr=config.actor_lr, fused=fused)
-        self.critic_opt = torch.optim.Adam(self.critic.parameters(), lr=config.critic_lr, fused=fused)
+    quantile = False  # TQC: distributional critics, truncated pooled targets, the quantile Huber loss
+    target_actor = False
+    STATE = ("actor", "critic", "critic_target", "actor_opt", "critic_opt", "alpha_opt")
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        config, device = self.config, self.device
         # The temperature: learned (log alpha, as SB3) unless ent_coef fixes it.
         self.log_alpha = nn.Parameter(torch.full((), math.log(config.init_ent_coef), device=device))
         self.alpha_opt = torch.optim.Adam([self.log_alpha], lr=config.actor_lr)
@@ -90,18 +56,11 @@ class SoftLearner:
             self.log_alpha.data.fill_(math.log(config.ent_coef) if config.ent_coef > 0 else -math.inf)
         self.learn_alpha = config.ent_coef is None
         self.target_entropy = (
-            float(config.target_entropy) if config.target_entropy is not None else -float(spec.action_dim)
+            float(config.target_entropy) if config.target_entropy is not None else -float(self.spec.action_dim)
         )
-        self.generator = torch.Generator(device=device)
-        self.generator.manual_seed(seed + 1)
-        self.gamma = float(config.gamma)
-        self.clip_range = return_range(spec, self.gamma) if config.clip_return else None
-        self.updates = 0
-        bf16 = config.precision in ("bf16", "bf16-hidden")
-        self._autocast: Any = (lambda: torch.autocast(device.type, dtype=torch.bfloat16)) if bf16 else nullcontext
-        if config.precision == "bf16-hidden":
-            for net in (self.actor, self.critic, self.critic_target):
-                net.fp32_ends = True
+
+    def critic_outputs(self) -> int:
+        return self.config.n_quantiles if self.quantile else 1
 
     @property
     def alpha(self) -> torch.Tensor:
@@ -109,7 +68,7 @@ class SoftLearner:
 
     def networks_parameters(self) -> list[nn.Parameter]:
         """Every network's parameters and the temperature, in a fixed order (broadcast at the start of a run)."""
-        return [*self.actor.parameters(), *self.critic.parameters(), *self.critic_target.parameters(), self.log_alpha]
+        return [*super().networks_parameters(), self.log_alpha]
 
     def _sample(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(action scaled by max_action, its log density in [-1, 1]) of a ~ pi(inputs), with the learner's generator."""
@@ -164,8 +123,7 @@ class SoftLearner:
                            [self.log_alpha])  # fmt: skip
             entropy = -log_prob.detach().mean()
             metrics.update({"loss/actor": actor_loss.detach(), "ent/alpha": alpha, "ent/entropy": entropy})
-            if cfg.target_update == "actor_step":
-                self.update_targets()
+            self.actor_stepped()
         return metrics
 
     def _with_bc(self, rl_loss: torch.Tensor, batch: TensorBatch) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -183,19 +141,21 @@ class SoftLearner:
             mask = losses.q_filter_mask(q_demo, q_policy)
         return behaviour_cloning(self.demos, self.workers, rl_loss, policy_action, batch.action[demo], mask)
 
-    def _step(self, optimizer: torch.optim.Optimizer, loss: torch.Tensor, params: list[nn.Parameter]) -> None:
-        optimizer_step(optimizer, loss, params, self.grad_hook)
-
-    def update_targets(self) -> None:
-        """target <- polyak * target + (1 - polyak) * online, for the critics (SAC has no target actor)."""
-        soft_update(((self.critic, self.critic_target),), self.config.polyak)
-
-    _STATE = ("actor", "critic", "critic_target", "actor_opt", "critic_opt", "alpha_opt")
-
     def state_dict(self) -> dict[str, Any]:
-        return {**component_states(self, self._STATE), "log_alpha": self.log_alpha.detach().clone()}
+        return {**super().state_dict(), "log_alpha": self.log_alpha.detach().clone()}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        load_component_states(self, self._STATE, state)
+        super().load_state_dict(state)
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
+
+
+class SACLearner(SoftLearner):
+    """SAC (Haarnoja et al. 2018): the min of the critics, the squared TD error."""
+
+
+class TQCLearner(SoftLearner):
+    """TQC (Kuznetsov et al. 2020): ``n_quantiles`` per critic, pooled, the top ``drop_quantiles`` per
+    critic dropped from the target."""
+
+    quantile = True

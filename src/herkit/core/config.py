@@ -26,9 +26,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from herkit.core import registry
 from herkit.core.errors import HerkitError
 
-ALGOS = ("ddpg", "td3", "sac", "tqc")
 REPLAY_STRATEGIES = ("future", "futureactual", "final", "episode", "none")
 DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "bf16", "bf16-hidden")
@@ -84,6 +84,11 @@ def _f(
     return field(default=AUTO if auto else default, metadata=metadata)
 
 
+def _per_algo(name: str) -> str:
+    """A setting's default per registered algorithm, for its help line: "ddpg 1; td3 2; ..."."""
+    return "; ".join(f"{a} {json.dumps(registry.get(a).defaults[name].value)}" for a in registry.names())
+
+
 @dataclass(frozen=True)
 class EnvConfig:
     env_id: str = _f(
@@ -127,9 +132,8 @@ class HerConfig:
 class AgentConfig:
     algo: str = _f(
         "td3",
-        "ddpg | td3 (DDPG = same learner, one critic, no smoothing, no delay) | sac (soft actor-critic, "
-        "Haarnoja et al.) | tqc (SAC with truncated quantile critics, Kuznetsov et al.)",
-        choices=ALGOS,
+        " | ".join(f"{a.name}: {a.summary}" for a in map(registry.get, registry.names()))
+        + " | a learner of your own (herkit.core.registry.register)",
     )
     hidden_size: int = _f(256, "units per hidden layer of actor and critic", range=POSITIVE, baselines="hidden")
     hidden_layers: int = _f(3, "hidden layers of actor and critic (ReLU)", range=POSITIVE, baselines="layers")
@@ -148,8 +152,7 @@ class AgentConfig:
         baselines="polyak",
     )
     action_l2: float = _f(
-        None, "weight of the L2 penalty on (action / max_action) in the actor loss",
-        auto="ddpg, td3 1.0 (Baselines); sac, tqc 0 (their entropy term keeps actions from saturating)",
+        None, "weight of the L2 penalty on (action / max_action) in the actor loss", auto=_per_algo("action_l2"),
         range=NON_NEGATIVE, baselines="action_l2",
     )  # fmt: skip
     clip_obs: float = _f(
@@ -165,16 +168,18 @@ class AgentConfig:
         None,
         "clip critic targets to the discounted range of the env's sparse rewards: [-1/(1-gamma), 0] for Fetch's "
         "{-1, 0}, [0, 1/(1-gamma)] for {0, 1} (turn it off for dense rewards)",
-        auto="ddpg, td3 on (Baselines); sac, tqc off (their soft values add an entropy bonus of either sign, "
-        "so the rewards' range is not theirs)",
+        auto=_per_algo("clip_return"),
         baselines="clip_return",
     )
     n_critics: int = _f(
-        None, "critics; the target uses their min (tqc: pools their quantiles)", auto="ddpg 1; td3, sac, tqc 2",
+        None, "critics; the target uses their min (tqc: pools their quantiles)", auto=_per_algo("n_critics"),
         range=POSITIVE,
     )  # fmt: skip
     target_noise: float = _f(
-        None, "td3: std of target-policy smoothing noise (x max_action)", auto="td3 0.2, else 0", range=NON_NEGATIVE
+        None,
+        "td3: std of target-policy smoothing noise (x max_action)",
+        auto=_per_algo("target_noise"),
+        range=NON_NEGATIVE,
     )
     target_noise_clip: float = _f(0.5, "td3: smoothing noise is clipped to [-c, c]", range=NON_NEGATIVE)
     target_noise_dims: str = _f(
@@ -182,7 +187,7 @@ class AgentConfig:
         "td3: the action dimensions that target smoothing perturbs: all, or indices such as 0,1,2 (on Fetch the "
         "arm's x, y, z; 3 is the gripper, whose hold command the noise can turn into an opening one)",
     )
-    policy_delay: int = _f(None, "critic updates per actor update", auto="td3 2, else 1", range=POSITIVE)
+    policy_delay: int = _f(None, "critic updates per actor update", auto=_per_algo("policy_delay"), range=POSITIVE)
     ent_coef: float | None = _f(
         None,
         "sac, tqc: a fixed entropy temperature alpha; default: learned towards target_entropy",
@@ -567,8 +572,7 @@ def resolve(config: Config, horizon: int) -> Config:
     """Fill every AUTO field from the env and the other settings; validate; return a concrete Config."""
     validate(config)
     a, t = config.agent, config.train
-    td3 = a.algo == "td3"
-    deterministic = a.algo in ("ddpg", "td3")
+    algo = registry.get(a.algo)
     reach = config.env.env_id.split(":")[-1].startswith("FetchReach")  # also gymnasium_robotics:FetchReach-v4
 
     def pick(value: Any, default: Any) -> Any:
@@ -578,11 +582,7 @@ def resolve(config: Config, horizon: int) -> Config:
         a,
         gamma=pick(a.gamma, 1.0 - 1.0 / horizon),
         polyak=pick(a.polyak, 0.995 if a.target_update == "actor_step" else 0.95),
-        n_critics=pick(a.n_critics, 1 if a.algo == "ddpg" else 2),
-        target_noise=pick(a.target_noise, 0.2 if td3 else 0.0),
-        policy_delay=pick(a.policy_delay, 2 if td3 else 1),
-        action_l2=pick(a.action_l2, 1.0 if deterministic else 0.0),
-        clip_return=pick(a.clip_return, deterministic),
+        **{name: pick(getattr(a, name), algo.defaults[name].value) for name in registry.PER_ALGO},
     )
     train = dataclasses.replace(
         t, cycles=pick(t.cycles, 10 if reach else 50), workers=pick(t.workers, 1 if reach else 4)
@@ -622,11 +622,14 @@ def validate(config: Config) -> None:
             "overlap_rollouts steps the envs in rollout processes while the learner trains; "
             "rollout_processes must be > 0"
         )
-    if a.n_critics is not AUTO and a.algo in ("ddpg", "td3", "sac") and a.n_critics not in (1, 2):
-        raise ConfigError(f"n_critics must be 1 or 2 for {a.algo}, got {a.n_critics}")
+    algo = registry.get(a.algo)
+    if a.n_critics is not AUTO and algo.critics is not None and a.n_critics not in algo.critics:
+        allowed = " or ".join(map(str, algo.critics))
+        raise ConfigError(f"n_critics must be {allowed} for {a.algo}, got {a.n_critics}")
     noise_dims(a)  # raises on a malformed list
-    if a.algo == "tqc" and a.drop_quantiles >= a.n_quantiles:
-        raise ConfigError(f"drop_quantiles ({a.drop_quantiles}) must be smaller than n_quantiles ({a.n_quantiles})")
+    problem = algo.check(a) if algo.check is not None else None
+    if problem:
+        raise ConfigError(problem)
     if d.dataset and d.demo_batch >= t.batch_size:
         raise ConfigError(f"demo_batch ({d.demo_batch}) must be smaller than batch_size ({t.batch_size})")
     if d.dataset and d.demo_batch == 0:
@@ -659,7 +662,10 @@ def describe(config: Config) -> str:
             setting = f"{f.name} = {toml_value(value)}"
             meta = f.metadata
             notes = [meta["help"]]
-            if meta["auto"]:
+            if f.name in registry.PER_ALGO and config.agent.algo in registry.names():
+                default = registry.get(config.agent.algo).defaults[f.name]
+                notes.append(f"{config.agent.algo}'s default: {toml_value(default.value)}, {default.why}")
+            elif meta["auto"]:
                 notes.append(f"default: {meta['auto']}")
             if meta["baselines"]:
                 notes.append(f"Baselines: {meta['baselines']}")
@@ -691,6 +697,28 @@ def toml_value(value: Any) -> str:
 def resumable_fields() -> set[str]:
     """Settings ``--resume`` may change (they do not change what is learned)."""
     return {name for _, name, f in field_table() if f.metadata["resumable"]}
+
+
+def flat(config: Config) -> dict[str, Any]:
+    """Every field of ``config`` as flat ``{name: value}`` overrides."""
+    return {k: v for section in config.to_dict().values() for k, v in section.items()}
+
+
+def as_argv(overrides: dict[str, Any]) -> list[str]:
+    """Flat overrides as ``herkit train`` flags (what a relaunch as several ranks passes on)."""
+    index = _field_index()
+    argv: list[str] = []
+    for name, value in _upgrade(dict(overrides), quiet=True).items():
+        if value is AUTO:  # the default anyway
+            continue
+        flag = "--" + (index[name][1].metadata.get("flag") or name.replace("_", "-"))
+        if isinstance(value, bool):
+            argv.append(flag if value else "--no-" + flag[2:])
+        elif isinstance(value, dict):
+            argv += [flag, json.dumps(value)]
+        else:
+            argv += [flag, "none" if value is None else str(value)]
+    return argv
 
 
 def from_dict(data: dict[str, Any]) -> Config:

@@ -10,6 +10,7 @@ import io
 import json
 import os
 import sys
+from collections.abc import Callable
 from typing import Any
 
 import gymnasium as gym
@@ -72,16 +73,54 @@ def _import_env_module(env_id: str) -> str:
             " (install it, or run herkit where it is, or put it on PYTHONPATH)" if isinstance(exc, ImportError) else ""
         )
         raise EnvError(f"cannot import module {module!r} for env {env_id!r}: {_first_line(exc)}{hint}") from None
-    if name not in gym.registry:
-        mine = sorted(k for k, v in gym.registry.items() if _defined_in(v.entry_point, module))
-        listed = f"it registers {', '.join(mine)}" if mine else "it registers no env"
-        raise EnvError(f"module {module!r} does not register {name!r} ({listed})")
-    return name
+    if name in gym.registry:
+        return name
+    factory = _attribute(sys.modules[module], name)
+    if callable(factory):  # MODULE:FACTORY, a callable that returns the env (herkit.train(env=factory))
+        return register_factory(factory, env_id)
+    mine = sorted(k for k, v in gym.registry.items() if _defined_in(v.entry_point, module))
+    listed = f"it registers {', '.join(mine)}" if mine else "it registers no env"
+    hint = (
+        "; an env factory defined in __main__ (a notebook) exists in its own process only"
+        if module == "__main__"
+        else ""
+    )
+    raise EnvError(f"module {module!r} does not register {name!r} ({listed}), nor defines it as an env factory{hint}")
+
+
+def _attribute(obj: Any, dotted: str) -> Any:
+    for part in dotted.split("."):
+        obj = getattr(obj, part, None)
+    return obj
+
+
+def factory_id(factory: Callable[..., Any]) -> str:
+    """The id a run records for an env factory: ``module:qualname``."""
+    module, name = getattr(factory, "__module__", None), getattr(factory, "__qualname__", None)
+    if not module or not name or "<" in name:
+        raise EnvError(
+            f"an env factory must be a named function or class (module:qualname), not {factory!r}: "
+            "define it with def at the top of a module"
+        )
+    return f"{module}:{name}"
+
+
+def register_factory(factory: Callable[..., Any], env_id: str | None = None) -> str:
+    """Register an env factory (a callable returning a goal env with its time limit) with Gymnasium
+    under ``module:qualname``, so that ``make_env`` and a run's config name it like any env id."""
+    env_id = env_id or factory_id(factory)
+    existing = gym.registry.get(env_id)
+    if existing is None or existing.entry_point is not factory:
+        gym.registry.pop(env_id, None)
+        gym.register(env_id, entry_point=factory)
+    return env_id
 
 
 def check_env_id(env_id: str) -> str:
     """The registered id behind ``env_id`` (importing a ``module:`` first), or EnvError saying why not."""
     register_envs()
+    if env_id in gym.registry:  # an env factory registered in this process (herkit.train(env=factory))
+        return env_id
     name = _import_env_module(env_id)
     if name not in gym.registry:
         close = difflib.get_close_matches(name, list(gym.registry), n=1)
@@ -111,7 +150,8 @@ def make_env(
     if render_mode:
         kwargs["render_mode"] = render_mode
     try:
-        env = gym.make(name, **kwargs)
+        # A factory's id is module:qualname, which gym.make would read as MODULE:ID: give it the entry.
+        env = gym.make(gym.registry[name] if ":" in name else name, **kwargs)
     except Exception as exc:  # gym.make raises many kinds: bad kwargs, broken installs
         raise EnvError(f"cannot make {env_id}{_with_kwargs(kwargs)}: {_first_line(exc)}") from None
     check_goal_env(env, env_id)

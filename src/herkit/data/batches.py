@@ -10,8 +10,8 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
+from herkit.agents.base import TensorBatch
 from herkit.agents.normalizer import InputNormalizer, Reduce
-from herkit.agents.td3 import TensorBatch
 from herkit.core.config import HerConfig
 from herkit.core.errors import TrainingError
 from herkit.core.spec import RewardFn

@@ -24,11 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from herkit.agents.policy import Policy
 from herkit.core.errors import HerkitError
 from herkit.core.spec import EnvSpec, RewardFn, success_key, success_of
-from herkit.data.replay import EPISODE_KEYS, episode_shapes
-from herkit.runtime.rollout import EpisodeBatch
+from herkit.data.episodes import EPISODE_KEYS, EpisodeBatch, episode_shapes
 
 FORMAT = "herkit-demos/1"
 
@@ -442,57 +440,3 @@ class DemoRecorder:
         if self.path.exists():
             saved = load_minari(str(self.path))
             self.recorded = replace(select(saved, saved.epochs <= epoch), metadata=self.recorded.metadata)
-
-
-def record_checkpoint(
-    path: Path, which: str, episodes: int, seed: int = 0, max_attempts: int | None = None
-) -> tuple[DemoSet, int, EnvSpec]:
-    """``herkit demos record``: ``episodes`` successful episodes of a run's (or checkpoint's) policy,
-    with the source and the checkpoint's epoch in the metadata; also returns the attempts it took and
-    the policy's env spec."""
-    from herkit.runtime import checkpoint
-    from herkit.runtime.rundir import resolve_checkpoint
-
-    ckpt = resolve_checkpoint(path, which)
-    state = checkpoint.load(ckpt)
-    policy = Policy.from_state_dict(state["policy"])
-    recorded, attempts = record_from_policy(policy, episodes, seed, max_attempts)
-    epoch = state.get("progress", {}).get("epoch")
-    meta = source_metadata(
-        path if path.is_dir() else ckpt.parent,
-        str(ckpt),
-        state.get("config", {}).get("agent", {}).get("algo", "?"),
-        seed,
-        attempts=attempts,
-        epoch=epoch,
-    )
-    epochs = np.full(recorded.n_episodes, epoch if epoch is not None else -1, np.int64)
-    return replace(recorded, metadata=meta, epochs=epochs), attempts, policy.spec
-
-
-def record_from_policy(
-    policy: Policy, episodes: int, seed: int = 0, max_attempts: int | None = None, n_envs: int = 10
-) -> tuple[DemoSet, int]:
-    """Run a policy deterministically on fresh seeds until ``episodes`` successes; return them and the attempts.
-
-    Raises DemoError if ``max_attempts`` (default 20 x episodes) pass first.
-    """
-    from herkit.core.envs import probe
-    from herkit.lab.evaluate import EVAL_SEED_SALT
-    from herkit.runtime.rollout import EnvPool, run_episodes
-
-    spec, reward_fn = probe(policy.env_id, policy.spec.env_kwargs)
-    limit = max_attempts if max_attempts is not None else 20 * episodes
-    rng = np.random.default_rng([seed, EVAL_SEED_SALT, 1])
-    kept, attempts = empty(spec), 0
-    with EnvPool(policy.env_id, min(n_envs, episodes), kwargs=policy.spec.env_kwargs) as pool:
-        while kept.n_episodes < episodes and attempts < limit:
-            batch = run_episodes(pool, spec, policy.act, rng.integers(0, 2**31 - 1, size=pool.n_envs))
-            attempts += pool.n_envs
-            kept = concat(kept, successful(batch, spec.env_id, reward_fn))
-    if kept.n_episodes < episodes:
-        raise DemoError(
-            f"the policy produced {kept.n_episodes} successful episodes in {attempts} attempts, fewer than the "
-            f"{episodes} asked for (raise --max-attempts, or record from a better checkpoint)"
-        )
-    return select(kept, np.arange(kept.n_episodes) < episodes), attempts

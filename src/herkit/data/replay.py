@@ -18,20 +18,8 @@ from typing import Any
 import numpy as np
 
 from herkit.core.spec import EnvSpec, RewardFn
+from herkit.data.episodes import EPISODE_KEYS, episode_shapes
 from herkit.data.her import EpisodeRows, Transitions, sample_transitions
-
-EPISODE_KEYS = ("obs", "achieved_goal", "desired_goal", "action")
-
-
-def episode_shapes(spec: EnvSpec) -> dict[str, tuple[int, int]]:
-    """Per-episode array shapes of an episode batch: obs / achieved_goal have T + 1 rows, the others T."""
-    t = spec.horizon
-    return {
-        "obs": (t + 1, spec.obs_dim),
-        "achieved_goal": (t + 1, spec.goal_dim),
-        "desired_goal": (t, spec.goal_dim),
-        "action": (t, spec.action_dim),
-    }
 
 
 class ReplayBuffer:

@@ -11,10 +11,12 @@ from typing import Any
 
 import numpy as np
 
+from herkit.agents.exploration import Exploration, PolicySampling, behaviour
 from herkit.agents.policy import Policy
 from herkit.core.spec import EnvSpec
 from herkit.core.timing import Timers
-from herkit.runtime.rollout import EnvPool, EpisodeBatch, Exploration, PolicySampling, behaviour, run_episodes
+from herkit.data.episodes import EpisodeBatch
+from herkit.runtime.rollout import EnvPool, run_episodes
 
 
 class Collector:

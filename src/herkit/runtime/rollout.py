@@ -10,21 +10,21 @@ from __future__ import annotations
 import multiprocessing as mp
 import signal
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from typing import Any, Protocol
 
 import numpy as np
 
+from herkit.agents.exploration import ActFn, Exploration, PolicySampling, behaviour
 from herkit.core.envs import EnvSpec, make_env
 from herkit.core.errors import FaultError
 from herkit.core.spec import success_of
 from herkit.core.timing import Timers
+from herkit.data.episodes import EpisodeBatch
 
 Seeds = Sequence[int] | np.ndarray
 # obs, reward, terminated, truncated, success (spec.success_of): one row per env
 StepResult = tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, np.ndarray]
-ActFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
 
 class WorkerError(FaultError):
@@ -274,47 +274,6 @@ def default_rollout_processes(setting: int | None, workers: int, overlap: bool, 
     if overlap:  # the learner keeps a core; the workers share the others
         return min(workers, max(1, cores - 1))
     return workers if 1 < workers < cores else 0
-
-
-@dataclass(frozen=True)
-class Exploration:
-    """Baselines' behaviour policy: Gaussian noise, then a random action with prob random_eps."""
-
-    noise_eps: float
-    random_eps: float
-    max_action: float
-
-    def __call__(self, action: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        noisy = action + self.noise_eps * self.max_action * rng.standard_normal(action.shape)
-        noisy = np.clip(noisy, -self.max_action, self.max_action)
-        random_action = rng.uniform(-self.max_action, self.max_action, action.shape)
-        take_random = np.less(rng.random(action.shape[0]), self.random_eps)
-        return np.where(take_random[:, None], random_action, noisy).astype(np.float32)
-
-
-@dataclass(frozen=True)
-class PolicySampling:
-    """SAC's and TQC's behaviour policy: actions sampled from the policy itself (no added noise)."""
-
-
-def behaviour(
-    policy: Any, exploration: Exploration | PolicySampling, rng: np.random.Generator
-) -> tuple[ActFn, Exploration | None]:
-    """The act function and the noise (if any) that explore with ``policy``: its deterministic action
-    plus Baselines' noise (DDPG, TD3), or a sample of its own distribution drawn from ``rng`` (SAC, TQC)."""
-    if isinstance(exploration, PolicySampling):
-        return (lambda obs, goal: policy.sample(obs, goal, rng)), None
-    return policy.act, exploration
-
-
-@dataclass(frozen=True)
-class EpisodeBatch:
-    """Episodes in the time-index convention of :mod:`herkit.data.her` (arrays padded to the time limit,
-    with ``lengths`` and ``terminated`` per episode), plus outcomes."""
-
-    episodes: dict[str, np.ndarray]
-    success: np.ndarray  # is_success at each episode's last step
-    returns: np.ndarray  # undiscounted sum of env rewards
 
 
 def run_episodes(

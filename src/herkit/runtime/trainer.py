@@ -31,9 +31,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from herkit.agents.base import make_learner
+from herkit.agents.exploration import make_exploration
 from herkit.agents.normalizer import InputNormalizer
 from herkit.agents.policy import Policy
-from herkit.agents.td3 import make_learner
+from herkit.core import registry
 from herkit.core.config import Config, ConfigError, resolve
 from herkit.core.envs import probe
 from herkit.core.errors import TrainingError
@@ -47,19 +49,15 @@ from herkit.runtime.checkpoint import CheckpointError
 from herkit.runtime.collect import Collector
 from herkit.runtime.distributed import SINGLE, World
 from herkit.runtime.logger import TensorBoard, summary_line, write_progress
-from herkit.runtime.rollout import (
-    EnvPool,
-    Exploration,
-    PolicySampling,
-    WorkerError,
-    default_rollout_processes,
-    run_many,
-)
+from herkit.runtime.rollout import EnvPool, WorkerError, default_rollout_processes, run_many
 from herkit.runtime.rundir import RunDir
 from herkit.runtime.signals import Interrupted, StopRequest
 from herkit.runtime.state import Checkpoints
 
 STREAMS = ("sample", "explore", "env", "test")
+# Called after each epoch's checkpoint with the epoch's progress row and the policy; False stops the run.
+EpochCallback = Callable[[dict[str, Any], Policy], bool | None]
+DEMO_METRICS = ("demo/bc_loss", "demo/q_filter_pass")  # what a learner's BC term returns
 
 
 @dataclass
@@ -174,17 +172,16 @@ class Trainer:
             demo_her=cfg.demos.demo_her,
             reduce=distributed.all_sum if world.size > 1 else None,
         )
-        self.exploration: Exploration | PolicySampling = (
-            PolicySampling()
-            if a.algo in ("sac", "tqc")
-            else Exploration(t.noise_eps, t.random_eps, self.spec.max_action)
-        )
+        self.algo = registry.get(a.algo)
+        self.exploration = make_exploration(self.algo.exploration, t.noise_eps, t.random_eps, self.spec.max_action)
         self.checkpoints = Checkpoints(self.paths, world, t.save_buffer)
         self.progress = Progress()
         self.accumulator = EpochAccumulator()
         self.timers = Timers()
         self.stop = StopRequest()  # what this process was asked; run() takes the caller's
         self.stop_now: int | None = None  # the signal every rank agreed at the last boundary to stop on
+        self.on_epoch: EpochCallback | None = None
+        self.stopped_by_callback = False
         self.recorder = None
         if cfg.demos.record_demos:
             meta = demos.source_metadata(run_dir, "test episodes during training", a.algo, t.seed)
@@ -280,8 +277,7 @@ class Trainer:
             with self.timers("learner"):
                 self.accumulator.add(self.learner.update(tensor_batch))
         with self.timers("learner"):
-            if self.config.agent.target_update == "cycle":
-                self.learner.update_targets()
+            self.learner.end_cycle()
         losses = {k: self.accumulator.mean(k) for k in ("loss/critic", "loss/actor") if k in self.accumulator.counts}
         bad = {k: v for k, v in losses.items() if not np.isfinite(v)}
         # One collective per cycle: every rank learns whether any rank saw a bad loss or a signal.
@@ -346,29 +342,39 @@ class Trainer:
             "q/mean": acc.mean("q/mean"),
             "buffer/episodes": len(self.buffer),
         }
-        for key in ("ent/alpha", "ent/entropy"):  # sac, tqc
+        for key in self.algo.metrics:
             if key in acc.counts:
                 row[key] = acc.mean(key)
         if self.demo_set is not None:
-            row["demo/bc_loss"] = acc.mean("demo/bc_loss")
-            row["demo/q_filter_pass"] = acc.mean("demo/q_filter_pass")
+            row.update({key: acc.mean(key) for key in DEMO_METRICS})
         if self.recorder is not None:
             row["demos/recorded"] = self.recorder.n_episodes
         if self.world.size > 1:  # the run's numbers, not rank 0's: means (and the buffer total) over ranks
-            names: tuple[str, ...] = ("train/success_rate", "loss/critic", "loss/actor", "q/mean", "ent/entropy")
-            keys = [k for k in (*names, "demo/bc_loss", "demo/q_filter_pass") if k in row]
+            own = (k for k in self.algo.metrics if k not in self.algo.rank_equal)
+            names = (
+                "train/success_rate",
+                "loss/critic",
+                "loss/actor",
+                "q/mean",
+                *own,
+                "demo/bc_loss",
+                "demo/q_filter_pass",
+            )
+            keys = [k for k in names if k in row]
             values = distributed.all_sum(np.array([row[k] for k in keys] + [row["buffer/episodes"]]))
             row.update({k: float(v) / self.world.size for k, v in zip(keys, values[:-1], strict=True)})
             row["buffer/episodes"] = int(values[-1])
         return row
 
-    def run(self, stop: StopRequest | None = None) -> list[dict[str, Any]]:
+    def run(self, stop: StopRequest | None = None, on_epoch: EpochCallback | None = None) -> list[dict[str, Any]]:
         """Train to ``epochs`` (or ``stop_at_success``); returns the progress rows.
 
         ``stop``: set by a signal handler (:func:`herkit.runtime.signals.stop_on_signals`) to stop at the next
-        cycle boundary with a checkpoint. Raises Interrupted / TrainingError.
+        cycle boundary with a checkpoint. ``on_epoch(row, policy)``: called after each epoch's checkpoint
+        (on rank 0); False stops the run there. Raises Interrupted / TrainingError.
         """
         self.stop = stop if stop is not None else self.stop
+        self.on_epoch = on_epoch
         t = self.config.train
         main = self.world.main
         if self.progress.rows and main:
@@ -387,7 +393,7 @@ class Trainer:
                 collector = Collector(
                     pool, self.spec, self.policy, self.exploration, self.rngs, t.overlap_rollouts, self.timers
                 )
-                while self.progress.epoch < t.epochs and not self.solved():
+                while self.progress.epoch < t.epochs and not self.solved() and not self.stopped_by_callback:
                     self._epoch(pool, collector, tb)
         finally:
             tb.close()
@@ -423,3 +429,6 @@ class Trainer:
         self.echo(summary_line(row, t.epochs))
         if self.stop_now is not None:
             raise Interrupted(self.stop_now)
+        if self.on_epoch is not None:
+            stop = self.world.main and self.on_epoch(row, self.policy) is False
+            self.stopped_by_callback = bool(distributed.all_max(np.array([stop]))[0]) if self.world.size > 1 else stop
