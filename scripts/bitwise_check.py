@@ -6,10 +6,10 @@ and random-stream state of each checkpoint (latest.pt, best.pt, the replay buffe
     .venv/bin/python scripts/bitwise_check.py --ref 1a2b3c4   # against any commit
     .venv/bin/python scripts/bitwise_check.py --scenarios reach-td3 reach-ddpg   # only these
 
-Scenarios: FetchReach TD3 and DDPG (fixed seed), a 2-epoch TD3 run with demos recorded by a
-teacher run, and a --processes 2 run. The reference runs from a temporary git worktree of REF,
-this tree from a copy of its src/, both imported through PYTHONPATH with this venv's Python.
-The configs themselves are not compared (a refactor may rename settings), the numbers are.
+Scenarios: FetchReach TD3, DDPG, SAC and TQC (fixed seed; TQC with bf16 hidden layers), a 2-epoch
+TD3 run with demos recorded by a teacher run, and a --processes 2 run. The reference runs from a
+temporary git worktree of REF, this tree from a copy of its src/, both imported through PYTHONPATH
+with this venv's Python. The configs themselves are not compared (a refactor may rename settings), the numbers are.
 Prints one line per scenario and exits 1 on any difference. Refactors that promise to change
 no numbers are checked with it.
 """
@@ -37,6 +37,8 @@ SMALL = [
 SCENARIOS: dict[str, list[str]] = {
     "reach-td3": [*SMALL, "--algo", "td3", "--epochs", "3", "--threads", "2"],
     "reach-ddpg": [*SMALL, "--algo", "ddpg", "--epochs", "3", "--threads", "2"],
+    "reach-sac": [*SMALL, "--algo", "sac", "--epochs", "2", "--threads", "2"],
+    "reach-tqc": [*SMALL, "--algo", "tqc", "--epochs", "2", "--threads", "2", "--precision", "bf16-hidden"],
     "teacher": [
         *SMALL,
         "--algo",

@@ -1,7 +1,6 @@
 """scripts/evaluate_results.py --merge: one new run's evaluation added to a results tree's
 evaluation.json without replaying every other policy, and refused where the two would not compare."""
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -9,12 +8,10 @@ from pathlib import Path
 
 import pytest
 
+from herkit.lab import reevaluate as ev
+
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = ROOT / "scripts" / "evaluate_results.py"
-spec = importlib.util.spec_from_file_location("evaluate_results", SCRIPT)
-assert spec and spec.loader
-ev = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(ev)
 
 
 def entry(run: str, rate: float) -> dict:

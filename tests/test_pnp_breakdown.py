@@ -1,20 +1,11 @@
 """scripts/pnp_breakdown.py: the outcome of a PickAndPlace episode from the object's track, and the
 per-target-height table built from them."""
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))  # the script imports episode_tracks beside it
-spec = importlib.util.spec_from_file_location("pnp_breakdown", ROOT / "scripts" / "pnp_breakdown.py")
-assert spec and spec.loader
-bd = importlib.util.module_from_spec(spec)
-sys.modules["pnp_breakdown"] = bd  # dataclasses look their module up there
-spec.loader.exec_module(bd)
+from herkit.lab import pnp_breakdown as bd
 
 START = np.array([1.3, 0.7, 0.425])
 

@@ -1,17 +1,12 @@
 """scripts/results_store.py restore: a fresh machine gets back the finished runs that git keeps."""
 
-import importlib.util
 import json
 import tarfile
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("results_store", ROOT / "scripts" / "results_store.py")
-assert spec and spec.loader
-store = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(store)
+from herkit.lab import store
 
 
 def kept_run(root: Path, rel: str, epochs: int, target: int, demos: bytes | None = None) -> Path:

@@ -1,20 +1,10 @@
 """scripts/scripted_pnp_demos.py: the hand-written PickAndPlace controller really grasps and lifts,
 so that a student of its demos sees what the trained teachers' demos lack."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 
 from herkit.core.envs import make_env
-
-ROOT = Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("scripted_pnp_demos", ROOT / "scripts" / "scripted_pnp_demos.py")
-assert spec and spec.loader
-scripted = importlib.util.module_from_spec(spec)
-sys.modules["scripted_pnp_demos"] = scripted
-spec.loader.exec_module(scripted)
+from herkit.lab import scripted_pnp as scripted
 
 
 def test_the_controller_solves_targets_on_the_table_and_in_the_air():

@@ -1,22 +1,13 @@
 """scripts/slide_breakdown.py: where the puck ended in a FetchSlide episode, from its track, the
 per-target-distance table built from them, and the JSON file the breakdown scripts share."""
 
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))  # the script imports episode_tracks beside it
-spec = importlib.util.spec_from_file_location("slide_breakdown", ROOT / "scripts" / "slide_breakdown.py")
-assert spec and spec.loader
-bd = importlib.util.module_from_spec(spec)
-sys.modules["slide_breakdown"] = bd  # dataclasses look their module up there
-spec.loader.exec_module(bd)
-import episode_tracks  # noqa: E402
+from herkit.lab import episode_tracks
+from herkit.lab import slide_breakdown as bd
 
 START = np.array([1.3, 0.7, 0.42])
 

@@ -1,18 +1,13 @@
-"""The time-to-solve protocol's verdict (benchmarks/time_to_solve.py's ``analyse``) on made-up curves."""
+"""The time-to-solve protocol's verdict (herkit.lab.solve's ``analyse``, which benchmarks/time_to_solve.py
+runs) on made-up curves."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-_PATH = Path(__file__).resolve().parents[1] / "benchmarks" / "time_to_solve.py"
-_SPEC = importlib.util.spec_from_file_location("time_to_solve", _PATH)
-assert _SPEC is not None and _SPEC.loader is not None
-time_to_solve = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(time_to_solve)
+from herkit.lab import solve as time_to_solve
 
 
 def rows(curve, epoch_s=10.0):
@@ -156,11 +151,11 @@ def test_run_sweep_times_the_machine_before_every_run_and_after_the_ones_that_fi
     monkeypatch.setattr(time_to_solve.sweep, "load", lambda path, log: spec)
     monkeypatch.setattr(time_to_solve.sweep, "Sweep", lambda runs, *a: type("S", (), {"runs": runs})())
     monkeypatch.setattr(time_to_solve.sweep, "run", run_one)
-    monkeypatch.setattr(time_to_solve, "time_sb3_epoch", lambda env, seed: next(timings))
     clocks, saves = {}, []
     time_to_solve.run_sweep(
-        tmp_path / "s.toml", clocks, "FetchPush-v4", lambda: saves.append(json.dumps(clocks)), set()
-    )
+        tmp_path / "s.toml", clocks, "FetchPush-v4", lambda: saves.append(json.dumps(clocks)), set(),
+        clock=lambda env, seed: next(timings),
+    )  # fmt: skip
     assert ran == ["E/v/s1", "E/v/s2"]
     assert clocks == {"E/v/s1": {"before": 31.0, "after": 49.0}, "E/v/s2": {"before": 33.0}}  # s2 was cut short
     # Each timing is saved (clocks.json written) as soon as it is made, before the next run starts.

@@ -251,8 +251,8 @@ def cmd_train(args: argparse.Namespace) -> int:
 
 
 def cmd_eval(args: argparse.Namespace) -> int:
-    from herkit import load_policy
     from herkit.lab.evaluate import evaluate
+    from herkit.runtime.policies import load_policy
 
     if args.episodes <= 0:
         raise UsageError(f"--episodes must be > 0, got {args.episodes}")
@@ -346,7 +346,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    from herkit import load_policy
+    from herkit.runtime.policies import load_policy
 
     if args.episodes <= 0:
         raise UsageError(f"--episodes must be > 0, got {args.episodes}")

@@ -27,6 +27,7 @@ import numpy as np
 from herkit.core.errors import HerkitError
 from herkit.core.spec import EnvSpec, RewardFn, success_key, success_of
 from herkit.data.episodes import EPISODE_KEYS, EpisodeBatch, episode_shapes
+from herkit.data.replay import ReplayBuffer
 
 FORMAT = "herkit-demos/1"
 
@@ -440,3 +441,15 @@ class DemoRecorder:
         if self.path.exists():
             saved = load_minari(str(self.path))
             self.recorded = replace(select(saved, saved.epochs <= epoch), metadata=self.recorded.metadata)
+
+
+def for_training(settings: Any, spec: EnvSpec, reward_fn: RewardFn) -> tuple[DemoSet, ReplayBuffer]:
+    """The demo set ``settings.dataset`` names (a DemoConfig), checked against the env and padded to its
+    time limit, and a replay buffer that holds exactly its episodes (the learner's demo rows come from it)."""
+    loaded = load(settings.dataset, settings.allow_pickle, spec.env_id, reward_fn)
+    demo_set = fit_horizon(loaded, spec.horizon)
+    check(demo_set, spec, source=f"demos {settings.dataset}")
+    lengths = demo_set.lengths
+    buffer = ReplayBuffer(spec, int(lengths.sum()), rows=int((lengths + 1).sum()))
+    buffer.store(demo_set.episodes, np.random.default_rng(0))
+    return demo_set, buffer

@@ -7,8 +7,11 @@ stays resumable); rank 0 also writes ``best.pt`` (no buffer) at each new best te
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
+
+import torch
 
 from herkit.core.config import Config, from_dict
 from herkit.core.errors import TrainingError
@@ -16,7 +19,11 @@ from herkit.data.replay import ReplayBuffer
 from herkit.runtime import checkpoint, distributed
 from herkit.runtime.checkpoint import CheckpointError
 from herkit.runtime.distributed import SINGLE, World
+from herkit.runtime.progress import EpochAccumulator, Progress
 from herkit.runtime.rundir import RunDir
+
+if TYPE_CHECKING:
+    from herkit.runtime.trainer import Trainer
 
 
 class Checkpoints:
@@ -106,3 +113,45 @@ def load_resume_state(run_dir: Path, world: World = SINGLE) -> tuple[Config, dic
             f"the ranks' checkpoints in {run_dir} are at different points (epoch, cycle): {positions}"
         )
     return from_dict(state["config"]), state
+
+
+def capture(trainer: Trainer) -> dict[str, Any]:
+    """A trainer's whole state but its replay buffer (snapshotted beside it): config, policy (actor and
+    normaliser), learner, every random stream, counters and the epoch's metric sums so far."""
+    from herkit import __version__
+
+    return {
+        "herkit_version": __version__,
+        "env_id": trainer.spec.env_id,
+        "config": trainer.config.to_dict(),
+        "policy": trainer.policy.state_dict(),
+        "learner": trainer.learner.state_dict(),
+        "rngs": {name: rng.bit_generator.state for name, rng in trainer.rngs.items()},
+        "torch_rng": torch.get_rng_state(),
+        "progress": dataclasses.asdict(trainer.progress),
+        "accumulator": trainer.accumulator.state_dict(),
+        "world": {"rank": trainer.world.rank, "size": trainer.world.size},
+    }
+
+
+def restore(trainer: Trainer, state: dict[str, Any]) -> None:
+    """The inverse of :func:`capture`, and the replay buffer from its snapshot."""
+    saved = state["config"]["env"]["env_id"]
+    if saved != trainer.spec.env_id:
+        raise CheckpointError(f"checkpoint is for {saved}, not {trainer.spec.env_id}")
+    if state.get("world", {"size": 1})["size"] != trainer.world.size:
+        raise CheckpointError(f"checkpoint is from a run of {state['world']['size']} processes")
+    trainer.learner.load_state_dict(state["learner"])
+    trainer.normalizer.load_state_dict(state["policy"]["normalizer"])
+    for name, rng in trainer.rngs.items():
+        rng.bit_generator.state = state["rngs"][name]
+    torch.set_rng_state(state["torch_rng"])
+    trainer.progress = Progress(**state["progress"])
+    trainer.accumulator = EpochAccumulator.from_state(state["accumulator"])
+    if trainer.recorder is not None:
+        trainer.recorder.restore(trainer.progress.epoch)
+    if not trainer.checkpoints.load_buffer(state, trainer.buffer):
+        trainer.echo(
+            "resume: checkpoint has no replay buffer snapshot (--no-save-buffer); the buffer refills from scratch, "
+            f"so this run will not match an uninterrupted one ({state['buffer']['episodes']} episodes lost)"
+        )

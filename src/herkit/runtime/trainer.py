@@ -18,12 +18,10 @@ the ranks agree at every cycle boundary whether to stop, so they checkpoint toge
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -45,61 +43,31 @@ from herkit.data import demos
 from herkit.data.batches import BatchSampler
 from herkit.data.replay import ReplayBuffer
 from herkit.runtime import distributed
-from herkit.runtime.checkpoint import CheckpointError
 from herkit.runtime.collect import Collector
 from herkit.runtime.distributed import SINGLE, World
 from herkit.runtime.logger import TensorBoard, summary_line, write_progress
+from herkit.runtime.progress import DEMO_METRICS, EpochAccumulator, Progress, epoch_row, mean_over_ranks, solved
 from herkit.runtime.rollout import EnvPool, WorkerError, default_rollout_processes, run_many
 from herkit.runtime.rundir import RunDir
 from herkit.runtime.signals import Interrupted, StopRequest
-from herkit.runtime.state import Checkpoints
+from herkit.runtime.state import Checkpoints, capture, restore
 
 STREAMS = ("sample", "explore", "env", "test")
 # Called after each epoch's checkpoint with the epoch's progress row and the policy; False stops the run.
 EpochCallback = Callable[[dict[str, Any], Policy], bool | None]
-DEMO_METRICS = ("demo/bc_loss", "demo/q_filter_pass")  # what a learner's BC term returns
 
 
-@dataclass
-class EpochAccumulator:
-    """Sums of per-update metrics within an epoch (tensors: no device sync per update)."""
-
-    sums: dict[str, Any] = field(default_factory=dict)
-    counts: dict[str, int] = field(default_factory=dict)
-
-    def add(self, metrics: dict[str, Any]) -> None:
-        for key, value in metrics.items():
-            self.sums[key] = self.sums.get(key, 0.0) + value
-            self.counts[key] = self.counts.get(key, 0) + 1
-
-    def mean(self, key: str) -> float:
-        if not self.counts.get(key):
-            return float("nan")
-        return float(self.sums[key]) / self.counts[key]
-
-    def state_dict(self) -> dict[str, Any]:
-        return {"sums": {k: float(v) for k, v in self.sums.items()}, "counts": dict(self.counts)}
-
-    @classmethod
-    def from_state(cls, state: dict[str, Any]) -> EpochAccumulator:
-        return cls(sums=dict(state["sums"]), counts=dict(state["counts"]))
+def set_threads(threads: int | None, cores: int, overlap: bool) -> None:
+    """Set every time (torch's thread count is process-wide): ``threads``, else all ``cores``, or with
+    overlapped rollouts one fewer, so the env workers stepping beside the learner do not fight it."""
+    torch.set_num_threads(threads or max(1, cores - (1 if overlap else 0)))
+    torch.set_flush_denormal(True)  # denormals slow the CPU update down measurably
 
 
-@dataclass
-class Progress:
-    """Counters saved with every checkpoint; ``cycle`` > 0 means mid-epoch."""
-
-    epoch: int = 0  # completed epochs
-    cycle: int = 0  # completed cycles of the epoch in progress
-    env_steps: int = 0
-    wall_s: float = 0.0
-    best_success: float = -1.0
-    rows: list[dict[str, Any]] = field(default_factory=list)
-
-
-def solved(rows: list[dict[str, Any]], stop_at_success: float | None) -> bool:
-    """Whether a run with these progress rows stopped on reaching ``stop_at_success``."""
-    return stop_at_success is not None and bool(rows) and rows[-1]["test/success_rate"] >= stop_at_success
+def rng_streams(seed: int, rank: int) -> dict[str, np.random.Generator]:
+    """One numpy stream per use (STREAMS); rank 0 draws what a single process would, the others their own."""
+    seeds = np.random.SeedSequence(seed if rank == 0 else [seed, rank]).spawn(len(STREAMS))
+    return {name: np.random.default_rng(s) for name, s in zip(STREAMS, seeds, strict=True)}
 
 
 class Trainer:
@@ -125,23 +93,12 @@ class Trainer:
             raise ConfigError("--record-demos records one process's test episodes; run it without torchrun")
         self.local_workers = t.workers // world.size
         self.cores = max(1, available_cores() // world.local_size)  # this rank's share of the machine
-        # Set every time (torch's thread count is process-wide): all cores, or with overlap one
-        # fewer, so the env workers stepping beside the learner do not fight it for cores.
-        torch.set_num_threads(t.threads or max(1, self.cores - (1 if t.overlap_rollouts else 0)))
-        torch.set_flush_denormal(True)  # denormals slow the CPU update down measurably
-        # Rank 0 draws what a single process would; the others their own streams.
-        seeds = np.random.SeedSequence(t.seed if world.rank == 0 else [t.seed, world.rank]).spawn(len(STREAMS))
-        self.rngs = {name: np.random.default_rng(s) for name, s in zip(STREAMS, seeds, strict=True)}
+        set_threads(t.threads, self.cores, t.overlap_rollouts)
+        self.rngs = rng_streams(t.seed, world.rank)
 
-        self.demo_set: demos.DemoSet | None = None
-        demo_buffer = None
+        self.demo_set, demo_buffer = None, None
         if cfg.demos.dataset:
-            loaded = demos.load(cfg.demos.dataset, cfg.demos.allow_pickle, self.spec.env_id, self.reward_fn)
-            self.demo_set = demos.fit_horizon(loaded, self.spec.horizon)
-            demos.check(self.demo_set, self.spec, source=f"demos {cfg.demos.dataset}")
-            lengths = self.demo_set.lengths
-            demo_buffer = ReplayBuffer(self.spec, int(lengths.sum()), rows=int((lengths + 1).sum()))
-            demo_buffer.store(self.demo_set.episodes, np.random.default_rng(0))
+            self.demo_set, demo_buffer = demos.for_training(cfg.demos, self.spec, self.reward_fn)
             self.echo(f"demos: {self.demo_set.summary()}")
         self.learner = make_learner(
             self.spec,
@@ -187,48 +144,14 @@ class Trainer:
             meta = demos.source_metadata(run_dir, "test episodes during training", a.algo, t.seed)
             self.recorder = demos.DemoRecorder(self.spec, self.reward_fn, self.paths.demos, meta)
         if resume_state is not None:
-            self._load_state(resume_state)
+            restore(self, resume_state)
         elif self.demo_set is not None and cfg.demos.demo_normalizer:
             self.batches.update_normalizer(self.demo_set.episodes)
 
     # ----------------------------------------------------------------- state
     def state_dict(self) -> dict[str, Any]:
         """Everything to resume exactly but the replay buffer, which the checkpoint snapshots beside it."""
-        from herkit import __version__
-
-        return {
-            "herkit_version": __version__,
-            "env_id": self.spec.env_id,
-            "config": self.config.to_dict(),
-            "policy": self.policy.state_dict(),
-            "learner": self.learner.state_dict(),
-            "rngs": {name: rng.bit_generator.state for name, rng in self.rngs.items()},
-            "torch_rng": torch.get_rng_state(),
-            "progress": dataclasses.asdict(self.progress),
-            "accumulator": self.accumulator.state_dict(),
-            "world": {"rank": self.world.rank, "size": self.world.size},
-        }
-
-    def _load_state(self, state: dict[str, Any]) -> None:
-        saved = state["config"]["env"]["env_id"]
-        if saved != self.spec.env_id:
-            raise CheckpointError(f"checkpoint is for {saved}, not {self.spec.env_id}")
-        if state.get("world", {"size": 1})["size"] != self.world.size:
-            raise CheckpointError(f"checkpoint is from a run of {state['world']['size']} processes")
-        self.learner.load_state_dict(state["learner"])
-        self.normalizer.load_state_dict(state["policy"]["normalizer"])
-        for name, rng in self.rngs.items():
-            rng.bit_generator.state = state["rngs"][name]
-        torch.set_rng_state(state["torch_rng"])
-        self.progress = Progress(**state["progress"])
-        self.accumulator = EpochAccumulator.from_state(state["accumulator"])
-        if self.recorder is not None:
-            self.recorder.restore(self.progress.epoch)
-        if not self.checkpoints.load_buffer(state, self.buffer):
-            self.echo(
-                "resume: checkpoint has no replay buffer snapshot (--no-save-buffer); the buffer refills from scratch, "
-                f"so this run will not match an uninterrupted one ({state['buffer']['episodes']} episodes lost)"
-            )
+        return capture(self)
 
     def save_checkpoint(self, best: bool = False) -> None:
         """latest.pt (with a buffer snapshot) and, on a new best test success, best.pt."""
@@ -327,43 +250,13 @@ class Trainer:
         return row
 
     def _epoch_row(self, epoch_s: float, test_success: float, test_return: float) -> dict[str, Any]:
-        acc = self.accumulator
-        row = {
-            "epoch": self.progress.epoch,
-            "env_steps": self.progress.env_steps,
-            "updates": self.learner.updates,
-            "wall_s": round(self.progress.wall_s, 3),
-            "epoch_s": round(epoch_s, 3),
-            "test/success_rate": test_success,
-            "test/mean_return": test_return,
-            "train/success_rate": acc.mean("train/success_rate"),
-            "loss/critic": acc.mean("loss/critic"),
-            "loss/actor": acc.mean("loss/actor"),
-            "q/mean": acc.mean("q/mean"),
-            "buffer/episodes": len(self.buffer),
-        }
-        for key in self.algo.metrics:
-            if key in acc.counts:
-                row[key] = acc.mean(key)
-        if self.demo_set is not None:
-            row.update({key: acc.mean(key) for key in DEMO_METRICS})
+        extra = [*self.algo.metrics, *(DEMO_METRICS if self.demo_set is not None else ())]
+        counters = {"updates": self.learner.updates, "buffer/episodes": len(self.buffer)}
         if self.recorder is not None:
-            row["demos/recorded"] = self.recorder.n_episodes
+            counters["demos/recorded"] = self.recorder.n_episodes
+        row = epoch_row(self.progress, self.accumulator, epoch_s, test_success, test_return, counters, extra)
         if self.world.size > 1:  # the run's numbers, not rank 0's: means (and the buffer total) over ranks
-            own = (k for k in self.algo.metrics if k not in self.algo.rank_equal)
-            names = (
-                "train/success_rate",
-                "loss/critic",
-                "loss/actor",
-                "q/mean",
-                *own,
-                "demo/bc_loss",
-                "demo/q_filter_pass",
-            )
-            keys = [k for k in names if k in row]
-            values = distributed.all_sum(np.array([row[k] for k in keys] + [row["buffer/episodes"]]))
-            row.update({k: float(v) / self.world.size for k, v in zip(keys, values[:-1], strict=True)})
-            row["buffer/episodes"] = int(values[-1])
+            mean_over_ranks(row, [k for k in extra if k not in self.algo.rank_equal], self.world.size)
         return row
 
     def run(self, stop: StopRequest | None = None, on_epoch: EpochCallback | None = None) -> list[dict[str, Any]]:

@@ -18,8 +18,8 @@ Tracked = tuple[np.ndarray, np.ndarray, bool]
 
 def policy_tracks(policy_path: Path, episodes: int, seed: int) -> Iterator[Tracked]:
     """Deterministic episodes of a policy (``herkit export`` file or run dir), reset seeds seed + i."""
-    from herkit import load_policy
     from herkit.core.envs import make_env
+    from herkit.runtime.policies import load_policy
 
     policy = load_policy(policy_path)
     env = make_env(policy.env_id, policy.spec.env_kwargs)

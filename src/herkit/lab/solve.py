@@ -1,0 +1,302 @@
+"""Time to solve: how long until a policy works, per variant and seed, measured side by side.
+
+Runs the runs of a sweep spec one at a time (skipping finished ones, resuming interrupted ones), and
+before and after each run times one SB3 TD3+HER paper epoch on FetchPush as the machine's clock (this
+machine's speed drifts 2-3x by the hour, and by up to 1.5x within a 10-minute run: the mean of the two
+is the run's clock; runs timed only before it, as the first ones were, use that one). Then, per
+variant: the epoch and the wall time at which test success first reached 0.5 and 0.9, in seconds and
+in SB3 epochs; the median and spread over seeds; how many seeds never got there; the paired per-seed
+differences against the baseline; and the protocol's verdict on whether the variant may become the
+default. Writes JSON and a figure (success against wall time and against epochs).
+
+    python benchmarks/time_to_solve.py experiments/time-to-solve-push.toml --baseline fp32 \\
+        -o docs/benchmarks/time-to-solve-push
+    python benchmarks/time_to_solve.py SPEC --baseline fp32 --no-train      # analyse what is there
+    python benchmarks/time_to_solve.py SPEC --baseline fp32 --extra fp32/s1=docs/results/x-progress.csv
+    python benchmarks/time_to_solve.py SPEC --baseline fp32 --variants tqc-bf16h --seeds 3 4
+
+The protocol (for a change of numerics or data): the same seeds for baseline and variant; the
+variant's median epoch to 0.9 is not later than the baseline's by more than 1 epoch (a seed that never
+gets there counts as later than any that did), no more of its seeds fail to reach 0.9, and its mean
+test success over epochs (over the epochs both runs of a pair have) is lower than its pair's in at
+most 3 of the 5 pairs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from herkit.lab import sweep
+from herkit.runtime.logger import read_progress
+
+THRESHOLDS = (0.5, 0.9)
+
+
+def first_row_reaching(rows: list[dict[str, float]], level: float) -> dict[str, float] | None:
+    """The progress row of the first epoch whose test success is >= level."""
+    return next((row for row in rows if row["test/success_rate"] >= level), None)
+
+
+def env_steps_per_epoch(rows: list[dict[str, float]]) -> float | None:
+    """Env steps in the first epoch (all workers'), None where progress.csv lacks the column."""
+    return float(rows[0]["env_steps"]) if rows and "env_steps" in rows[0] else None
+
+
+def clock_seconds(clock: float | dict[str, float] | None) -> float | None:
+    """The machine's SB3 epoch over a run: the mean of the timings before and after it where both
+    exist (the machine's speed drifts within a run), else the one timed before it."""
+    if clock is None or isinstance(clock, (int, float)):
+        return clock
+    timed = [clock[k] for k in ("before", "after") if clock.get(k) is not None]
+    return statistics.fmean(timed) if timed else None
+
+
+Clock = Callable[[str, int], float]  # (env id, seed) -> seconds of one SB3 paper epoch on this machine
+
+
+def run_sweep(
+    spec_path: Path,
+    clocks: dict[str, Any],
+    clock_env: str,
+    save: Any,
+    later: set[tuple[str, int]],
+    variants: set[str] | None = None,
+    seeds: set[int] | None = None,
+    clock: Clock | None = None,
+) -> None:
+    """Every unfinished run of the spec (of ``variants`` and ``seeds`` if given), one at a time, each
+    between two SB3 epoch timings (before, and after it if it finished); the runs in ``later``
+    (variant, seed) last: finished runs from elsewhere (--extra) already stand in for them."""
+    assert clock is not None, "run_sweep needs the clock that times an SB3 epoch (benchmarks/time_to_solve.py's)"
+    spec = sweep.load(spec_path, log=lambda line: print(line, flush=True))
+    unknown = (variants or set()) - {r.variant for r in spec.runs}
+    if unknown:
+        raise SystemExit(f"time_to_solve: no variant {', '.join(sorted(unknown))} in {spec_path}")
+    for run in sorted(spec.runs, key=lambda r: (r.variant, r.seed) in later):
+        if run.finished() or (variants and run.variant not in variants) or (seeds and run.seed not in seeds):
+            continue
+        clocks[run.name] = {"before": clock(clock_env, run.seed)}
+        save()
+        print(f"{run.name}: SB3 paper epoch before it {clocks[run.name]['before']:.1f} s", flush=True)
+        single = sweep.Sweep([run], spec.out, 1, spec.spec_path, spec.log)
+        if sweep.run(single):
+            print(f"{run.name}: {run.state} {run.message}", flush=True)
+        if run.finished():
+            clocks[run.name]["after"] = clock(clock_env, run.seed)
+            save()
+            print(f"{run.name}: SB3 paper epoch after it {clocks[run.name]['after']:.1f} s", flush=True)
+
+
+def analyse(
+    runs: dict[str, dict[int, list[dict[str, float]]]],
+    clocks: dict[str, dict[int, Any]],
+    baseline: str,
+    budget: int,
+    unfinished: frozenset[tuple[str, int]] = frozenset(),
+) -> dict[str, Any]:
+    """Per-variant summaries, paired differences and the protocol's verdict. ``clocks``: each run's SB3
+    epoch (seconds, or {"before": s, "after": s}). Runs in ``unfinished`` (variant, seed) are still
+    going or were cut short: shown, but not counted as failing to get there."""
+    out: dict[str, Any] = {"variants": {}, "baseline": baseline, "budget_epochs": budget}
+    for variant, seeds in runs.items():
+        per_seed = {}
+        for seed, rows in sorted(seeds.items()):
+            timed = clocks.get(variant, {}).get(seed)
+            clock = clock_seconds(timed)
+            entry: dict[str, Any] = {"epochs_run": len(rows), "sb3_epoch_s": clock}
+            entry["sb3_epoch_timed_s"] = timed if isinstance(timed, dict) or timed is None else {"before": timed}
+            entry["finished"] = (variant, seed) not in unfinished
+            entry["env_steps_per_epoch"] = env_steps_per_epoch(rows)
+            entry["mean_success"] = statistics.fmean(r["test/success_rate"] for r in rows) if rows else None
+            entry["curve"] = [r["test/success_rate"] for r in rows]
+            entry["wall"] = [r["wall_s"] for r in rows]
+            for level in THRESHOLDS:
+                row = first_row_reaching(rows, level)
+                entry[f"epoch_{level}"] = int(row["epoch"]) if row else None
+                entry[f"wall_{level}_s"] = float(row["wall_s"]) if row else None
+                entry[f"env_steps_{level}"] = float(row["env_steps"]) if row and "env_steps" in row else None
+                entry[f"sb3_epochs_{level}"] = row["wall_s"] / clock if row and clock else None
+            per_seed[seed] = entry
+        summary: dict[str, Any] = {"seeds": per_seed}
+        for level in THRESHOLDS:
+            for key in (f"epoch_{level}", f"wall_{level}_s", f"env_steps_{level}", f"sb3_epochs_{level}"):
+                values = [e[key] for e in per_seed.values() if e[key] is not None]
+                summary[f"median_{key}"] = statistics.median(values) if values else None
+                summary[f"range_{key}"] = [min(values), max(values)] if values else None
+            summary[f"failed_{level}"] = sum(e[f"epoch_{level}"] is None and e["finished"] for e in per_seed.values())
+        summary["unfinished"] = sorted(seed for seed, e in per_seed.items() if not e["finished"])
+        # Median epoch to 0.9 with failures as later than the budget (what the protocol compares).
+        ranked = [
+            e["epoch_0.9"] if e["epoch_0.9"] is not None else budget + 1
+            for e in per_seed.values()
+            if e["finished"] or e["epoch_0.9"] is not None
+        ]
+        summary["median_epoch_0.9_with_failures"] = statistics.median(ranked) if ranked else None
+        out["variants"][variant] = summary
+    base = out["variants"].get(baseline)
+    for variant, summary in out["variants"].items():
+        if base is None or variant == baseline:
+            continue
+        finished = {seed for seed, e in summary["seeds"].items() if e["finished"]}
+        pairs = sorted(finished & {seed for seed, e in base["seeds"].items() if e["finished"]})
+        diffs, lower = {}, 0
+        for seed in pairs:
+            a, b = summary["seeds"][seed], base["seeds"][seed]
+            n = min(len(a["curve"]), len(b["curve"]))
+            lower += statistics.fmean(a["curve"][:n]) < statistics.fmean(b["curve"][:n])
+            diffs[seed] = {
+                key: a[key] - b[key] if a[key] is not None and b[key] is not None else None
+                for key in ("epoch_0.5", "epoch_0.9", "wall_0.9_s", "sb3_epochs_0.9")
+            }
+        mine, theirs = summary["median_epoch_0.9_with_failures"], base["median_epoch_0.9_with_failures"]
+        checks = {  # no median (every run unfinished): nothing shown yet, so no check passes
+            "median epoch to 0.9 at most 1 later": mine is not None and theirs is not None and mine - theirs <= 1,
+            "no more seeds failing 0.9": summary["failed_0.9"] <= base["failed_0.9"],
+            f"mean success lower in at most 3 of {len(pairs)} pairs": lower <= 3,
+            "5 paired seeds": len(pairs) >= 5,
+        }
+        summary["paired"] = {"seeds": pairs, "differences": diffs, "pairs_with_lower_mean": lower}
+        summary["protocol"] = {"checks": checks, "may_become_default": all(checks.values())}
+        sizes = {e["env_steps_per_epoch"] for e in (*summary["seeds"].values(), *base["seeds"].values())}
+        if len(sizes - {None}) > 1:  # e.g. another worker count: an epoch is not the same unit of data
+            summary["protocol"]["note"] = (
+                "epochs of different sizes (env steps per epoch: "
+                + ", ".join(f"{x:,.0f}" for x in sorted(sizes - {None}))
+                + "): the epoch checks compare unlike units; compare env steps and SB3 epochs to 0.9"
+            )
+    return out
+
+
+def table(result: dict[str, Any]) -> str:
+    lines = [
+        "| variant | seed | epoch 0.5 | epoch 0.9 | env steps to 0.9 | wall 0.9 (min) | SB3 epochs to 0.9 "
+        "| SB3 epoch (s): mean (before / after) | mean success |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+
+    def fmt(x: Any, spec: str = "") -> str:
+        return "-" if x is None else format(x, spec)
+
+    def steps(x: Any) -> str:
+        return "-" if x is None else f"{x / 1000:.0f}k"
+
+    for variant, summary in result["variants"].items():
+        for seed, e in summary["seeds"].items():
+            wall = e["wall_0.9_s"] / 60 if e["wall_0.9_s"] is not None else None
+            running = "" if e.get("finished", True) else f" (unfinished, {e['epochs_run']} epochs)"
+            timed = e.get("sb3_epoch_timed_s") or {}
+            clock = fmt(e["sb3_epoch_s"], ".1f")
+            if "after" in timed:
+                clock += f" ({timed['before']:.1f} / {timed['after']:.1f})"
+            lines.append(
+                f"| {variant} | {seed}{running} | {fmt(e['epoch_0.5'])} | {fmt(e['epoch_0.9'])} | "
+                f"{steps(e.get('env_steps_0.9'))} | {fmt(wall, '.1f')} | "
+                f"{fmt(e['sb3_epochs_0.9'], '.1f')} | {clock} | "
+                f"{fmt(e['mean_success'], '.3f')} |"
+            )
+        med_wall = summary["median_wall_0.9_s"]
+        lines.append(
+            f"| **{variant}** | median | {fmt(summary['median_epoch_0.5'])} | {fmt(summary['median_epoch_0.9'])} "
+            f"({summary['failed_0.9']} failed) | {steps(summary['median_env_steps_0.9'])} | "
+            f"{fmt(med_wall / 60 if med_wall else None, '.1f')} | "
+            f"{fmt(summary['median_sb3_epochs_0.9'], '.1f')} | | |"
+        )
+    for variant, summary in result["variants"].items():
+        if "protocol" in summary:
+            checks = ", ".join(f"{k}: {'yes' if v else 'NO'}" for k, v in summary["protocol"]["checks"].items())
+            verdict = "may become the default" if summary["protocol"]["may_become_default"] else "stays opt-in"
+            lines.append(f"\n{variant} vs {result['baseline']}: {checks} -> {verdict}")
+            if "note" in summary["protocol"]:
+                lines.append(f"({summary['protocol']['note']})")
+    return "\n".join(lines)
+
+
+def plot(result: dict[str, Any], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (by_wall, by_epoch) = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for i, (variant, summary) in enumerate(result["variants"].items()):
+        for j, e in enumerate(summary["seeds"].values()):
+            label = variant if j == 0 else None
+            by_wall.plot([w / 60 for w in e["wall"]], e["curve"], color=colors[i % len(colors)], alpha=0.8, label=label)
+            by_epoch.plot(range(1, len(e["curve"]) + 1), e["curve"], color=colors[i % len(colors)], alpha=0.8)
+    for ax, xlabel in ((by_wall, "wall time (min)"), (by_epoch, "epoch")):
+        ax.axhline(0.9, color="grey", lw=0.8, ls="--")
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3)
+    by_wall.set_ylabel("test success rate")
+    by_wall.legend()
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+
+
+def main(clock: Clock | None = None) -> int:
+    """The benchmark's command line; ``clock`` times an SB3 epoch (needed unless --no-train)."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("spec", type=Path, help="sweep spec of the variants and seeds (e.g. time-to-solve-push.toml)")
+    parser.add_argument("--baseline", required=True, help="the variant the others are compared with")
+    parser.add_argument("--no-train", action="store_true", help="only analyse the runs that exist")
+    parser.add_argument(
+        "--extra", nargs="*", default=[], metavar="VARIANT/sSEED=PATH",
+        help="finished runs made elsewhere (a run directory or its progress.csv); the spec's runs for them go last",
+    )  # fmt: skip
+    parser.add_argument("--clock-env", default="FetchPush-v4", help="env of the SB3 reference epoch")
+    parser.add_argument("--variants", nargs="+", help="train only these variants (the analysis covers every run)")
+    parser.add_argument("--seeds", nargs="+", type=int, help="train only these seeds (in the spec's order)")
+    parser.add_argument("-o", "--out", type=Path, default=Path("runs/time-to-solve"), help="OUT.json, OUT.png")
+    args = parser.parse_args()
+    clocks_file = args.out.with_suffix(".clocks.json")
+    clocks: dict[str, Any] = json.loads(clocks_file.read_text()) if clocks_file.exists() else {}
+
+    def save() -> None:
+        clocks_file.parent.mkdir(parents=True, exist_ok=True)
+        clocks_file.write_text(json.dumps(clocks, indent=1))
+
+    extras: dict[tuple[str, int], Path] = {}
+    for item in args.extra:
+        name, _, path = item.partition("=")
+        variant, _, seed = name.rpartition("/s")
+        extras[(variant, int(seed))] = Path(path) / "progress.csv" if Path(path).is_dir() else Path(path)
+    if not args.no_train:
+        run_sweep(
+            args.spec, clocks, args.clock_env, save, set(extras),
+            set(args.variants) if args.variants else None, set(args.seeds) if args.seeds else None, clock,
+        )  # fmt: skip
+    spec = sweep.load(args.spec, log=lambda line: None)
+    runs: dict[str, dict[int, list[dict[str, float]]]] = {}
+    run_clocks: dict[str, dict[int, Any]] = {}
+    budget = max(r.target for r in spec.runs)
+    unfinished = set()
+    for run in spec.runs:
+        if (run.out / "progress.csv").exists():
+            runs.setdefault(run.variant, {})[run.seed] = read_progress(run.out / "progress.csv")
+            if not run.finished():
+                unfinished.add((run.variant, run.seed))
+            if run.name in clocks:
+                run_clocks.setdefault(run.variant, {})[run.seed] = clocks[run.name]
+    for (variant, seed), path in extras.items():  # the sweep's own finished run wins
+        runs.setdefault(variant, {}).setdefault(seed, read_progress(path))
+    result = analyse(runs, run_clocks, args.baseline, budget, frozenset(unfinished))
+    result["spec"], result["clocks_s"] = str(args.spec), clocks
+    text = table(result)
+    print(text)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.with_suffix(".json").write_text(json.dumps(result, indent=1))
+    args.out.with_suffix(".md").write_text(text + "\n")
+    plot(result, args.out.with_suffix(".png"))
+    print(f"wrote {args.out.with_suffix('.json')}, .md and .png")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
