@@ -338,3 +338,22 @@ def test_recorded_epochs_match_progress_csv(tmp_path):
     counts = {int(e): int(n) for e, n in zip(column(run, "epoch"), column(run, "demos/recorded"))}
     assert set(recorded.epochs.tolist()) <= {1, 2}
     assert counts[2] == recorded.n_episodes and counts[1] == int((recorded.epochs == 1).sum())
+
+
+@pytest.mark.integration
+def test_demos_record_keeps_successes_of_a_runs_policy_with_where_they_came_from(tmp_path):
+    run = tmp_path / "run"
+    easy = '{"distance_threshold": 5.0}'  # every state is within reach: every episode succeeds
+    r = run_herkit("train", "--env", "tests.goal_envs:PointGoal-v0", "--env-kwargs", easy, "--epochs", "1",
+                   "--cycles", "1", "--batches-per-cycle", "2", "--hidden-size", "16", "--no-clip-return",
+                   "--out", str(run))  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    out = tmp_path / "demos"
+    r = run_herkit("demos", "record", str(run), "--episodes", "7", "--checkpoint", "latest", "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    assert "recorded 7 successful episodes in 7 attempts" in r.stdout  # one round of 7 envs
+    recorded = demos.load(str(out))
+    assert recorded.n_episodes == 7 and recorded.env_id == "tests.goal_envs:PointGoal-v0"
+    assert recorded.metadata["source_checkpoint"].endswith("latest.pt") and set(recorded.epochs.tolist()) == {1}
+    bad = run_herkit("demos", "record", str(run), "--episodes", "0")
+    assert bad.returncode == 2 and "--episodes must be > 0" in bad.stderr

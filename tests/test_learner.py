@@ -155,6 +155,25 @@ def test_policy_delay_skips_the_actor_and_the_target_critic_moves_only_on_update
         torch.testing.assert_close(new, 0.75 * old + 0.25 * on)
 
 
+@pytest.mark.parametrize("algo", ["td3", "sac"])
+def test_the_learner_owns_its_target_schedule_cycle_or_actor_step(algo):
+    cyc = make(algo, polyak=0.75, policy_delay=1)
+    before = copy.deepcopy(cyc.critic_target)
+    cyc.update(batch(seed=7))  # target_update cycle: an update leaves the targets alone ...
+    assert all(torch.equal(a, b) for a, b in zip(cyc.critic_target.parameters(), before.parameters()))
+    online = copy.deepcopy(cyc.critic)
+    cyc.end_cycle()  # ... and the end of the cycle moves them once
+    for new, old, on in zip(cyc.critic_target.parameters(), before.parameters(), online.parameters()):
+        torch.testing.assert_close(new, 0.75 * old + 0.25 * on)
+    step = make(algo, polyak=0.75, policy_delay=1, target_update="actor_step")
+    before = copy.deepcopy(step.critic_target)
+    step.update(batch(seed=7))  # actor_step: every actor step moves them, the end of a cycle does not
+    moved = copy.deepcopy(step.critic_target)
+    assert not all(torch.equal(a, b) for a, b in zip(moved.parameters(), before.parameters()))
+    step.end_cycle()
+    assert all(torch.equal(a, b) for a, b in zip(step.critic_target.parameters(), moved.parameters()))
+
+
 def per_worker_actor_loss(ln, b, rows, demo_rows):
     """One Baselines worker's actor loss: mean over its rows of (-Q1 + action L2), plus the SUM over its
     demo rows that pass the Q-filter of ||pi(s) - a_demo||^2 (paper weights 1, 1)."""

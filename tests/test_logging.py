@@ -89,3 +89,19 @@ def test_light_modules_do_not_import_torch_or_gymnasium(module):
     code = f"import sys, {module}; print(sorted(m for m in ('torch', 'gymnasium') if m in sys.modules))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_an_epoch_row_holds_every_learners_metrics_and_the_algorithms_own():
+    from herkit.runtime.progress import EpochAccumulator, Progress, epoch_row
+
+    acc = EpochAccumulator()
+    for value in (1.0, 3.0):
+        acc.add({"loss/critic": value, "q/mean": -value, "ent/alpha": value / 10, "train/success_rate": 0.5})
+    progress = Progress(epoch=2, env_steps=400, wall_s=12.3456)
+    row = epoch_row(progress, acc, 6.0, 0.25, -40.0, {"updates": 10, "buffer/episodes": 8, "demos/recorded": 3},
+                    ["ent/alpha", "ent/entropy", "demo/bc_loss"])  # fmt: skip
+    assert (row["epoch"], row["env_steps"], row["updates"], row["wall_s"]) == (2, 400, 10, 12.346)
+    assert (row["loss/critic"], row["q/mean"], row["ent/alpha"]) == (2.0, -2.0, 0.2)
+    assert math.isnan(row["loss/actor"]) and "ent/entropy" not in row  # never logged: NaN for every learner's
+    assert math.isnan(row["demo/bc_loss"])  # the demo columns stay in a demo run's rows, NaN if not logged
+    assert row["demos/recorded"] == 3 and list(row)[-1] == "demos/recorded"

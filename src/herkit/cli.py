@@ -363,9 +363,9 @@ def cmd_demos(args: argparse.Namespace) -> int:
             raise UsageError(f"--episodes must be > 0, got {args.episodes}")
         start = time.perf_counter()
         path = Path(args.path)
-        recorded, attempts, spec = demos.record_checkpoint(
-            path, args.checkpoint, args.episodes, args.seed, args.max_attempts
-        )
+        from herkit.lab.recording import record_checkpoint
+
+        recorded, attempts, spec = record_checkpoint(path, args.checkpoint, args.episodes, args.seed, args.max_attempts)
         source = path if path.is_dir() else path.parent
         out = Path(args.out) if args.out else source / f"demos-{args.checkpoint}-{args.episodes}"
         demos.save(recorded, out, spec)

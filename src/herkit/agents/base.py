@@ -161,9 +161,9 @@ class LearnerBase:
         """Values per critic (1: Q; TQC: its quantiles)."""
         return 1
 
-    def networks(self) -> list[nn.Module]:
+    def networks(self) -> list[Any]:
         """Actor, critics and their targets, in a fixed order."""
-        nets: list[nn.Module] = [self.actor, self.critic]
+        nets: list[Any] = [self.actor, self.critic]
         if self.actor_target is not None:
             nets.append(self.actor_target)
         return [*nets, self.critic_target]
@@ -184,7 +184,7 @@ class LearnerBase:
     # --------------------------------------------------------------- targets
     def update_targets(self) -> None:
         """target <- polyak * target + (1 - polyak) * online, for every online net that has a target."""
-        pairs = [(self.critic, self.critic_target)]
+        pairs: list[tuple[nn.Module, nn.Module]] = [(self.critic, self.critic_target)]
         if self.actor_target is not None:
             pairs.insert(0, (self.actor, self.actor_target))
         soft_update(tuple(pairs), self.config.polyak)

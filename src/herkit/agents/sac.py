@@ -36,6 +36,7 @@ from torch import nn
 
 from herkit.agents import losses
 from herkit.agents.base import LearnerBase, TensorBatch, behaviour_cloning, frozen
+from herkit.agents.networks import GaussianActor
 
 
 class SoftLearner(LearnerBase):
@@ -72,6 +73,7 @@ class SoftLearner(LearnerBase):
 
     def _sample(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(action scaled by max_action, its log density in [-1, 1]) of a ~ pi(inputs), with the learner's generator."""
+        assert isinstance(self.actor, GaussianActor)  # the registry entry's actor kind
         mean, log_std = self.actor.distribution(inputs)
         noise = torch.randn(mean.shape, generator=self.generator, device=mean.device, dtype=mean.dtype)
         action, log_prob = losses.squashed_gaussian(mean, log_std, noise)

@@ -24,6 +24,7 @@ import math
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -126,7 +127,7 @@ def main() -> int:
     )
     args = parser.parse_args()
 
-    results = {}
+    results: dict[str, Any] = {}
     for source in args.sources:
         if args.demos:
             episodes = demo_episodes(source)

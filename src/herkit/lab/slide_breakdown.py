@@ -24,6 +24,7 @@ import math
 import sys
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -114,7 +115,7 @@ def main() -> int:
     )
     args = parser.parse_args()
 
-    results = {}
+    results: dict[str, Any] = {}
     for source in args.sources:
         if args.demos:
             episodes = [episode_of(*t) for t in demo_tracks(source)]
