@@ -90,3 +90,33 @@ gym.register("WrongKeys-v0", entry_point=WrongKeysEnv, max_episode_steps=20)
 def make_point_goal(**kwargs: Any) -> gym.Env:
     """An env factory nobody registered, for ``herkit.train(env=make_point_goal)``: the env with its time limit."""
     return gym.wrappers.TimeLimit(PointGoalEnv(**kwargs), max_episode_steps=20)
+
+
+class FaultyPointEnv(PointGoalEnv):
+    """PointGoalEnv that goes wrong at step ``at`` of its second episode, as the fault matrix needs:
+    ``nan_obs`` / ``inf_goal`` (a NaN observation, an inf achieved goal), ``shape`` (an observation
+    one longer), ``reward`` (a step reward that disagrees with compute_reward)."""
+
+    def __init__(self, fault: str = "nan_obs", at: int = 5, **kwargs: Any):
+        super().__init__(**kwargs)
+        self.fault, self.at, self.episodes = fault, at, 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
+        self.episodes += 1
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        obs, reward, terminated, truncated, info = super().step(action)
+        if self.episodes == 2 and self.steps == self.at:
+            if self.fault == "nan_obs":
+                obs["observation"] = np.array([np.nan, 0.0])
+            elif self.fault == "inf_goal":
+                obs["achieved_goal"] = np.array([np.inf, 0.0])
+            elif self.fault == "shape":
+                obs["observation"] = np.zeros(3)
+            elif self.fault == "reward":
+                reward = reward + 0.5
+        return obs, reward, terminated, truncated, info
+
+
+gym.register("FaultyPoint-v0", entry_point=FaultyPointEnv, max_episode_steps=20)

@@ -139,6 +139,7 @@ def test_ctrl_c_in_python_checkpoints_then_raises_keyboard_interrupt_and_resume_
 def test_the_api_notebook_runs_in_a_real_kernel(tmp_path):
     import nbclient  # dev dependencies: the test runs the notebook, it never skips it
     import nbformat
+
     notebook = nbformat.read(ROOT / "docs" / "python-api.ipynb", as_version=4)
     notebook.cells.insert(0, nbformat.v4.new_code_cell(f"import os; os.chdir({str(tmp_path)!r}); TINY = True"))
     nbclient.NotebookClient(

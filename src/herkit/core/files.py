@@ -8,6 +8,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import IO
 
+from herkit.core import faults
+
 
 def fsync_dir(path: Path) -> None:
     """Make a rename in ``path`` durable (a no-op where directories cannot be opened)."""
@@ -21,10 +23,11 @@ def fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
-def atomic_write(path: Path, write: Callable[[IO[bytes]], object]) -> str:
+def atomic_write(path: Path, write: Callable[[IO[bytes]], object], fault: str | None = None) -> str:
     """Write via ``write(file)`` to a temp file, fsync, rename over ``path``; return its sha256.
 
     On any error (a full disk included) the temp file is removed and ``path`` is untouched.
+    ``fault``: the fault-injection point (:mod:`herkit.core.faults`) between the write and the rename.
     """
     tmp = path.with_name(path.name + ".tmp")
     try:
@@ -33,6 +36,8 @@ def atomic_write(path: Path, write: Callable[[IO[bytes]], object]) -> str:
             f.flush()
             os.fsync(f.fileno())
         digest = sha256_file(tmp)
+        if fault is not None:
+            faults.point(fault)
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)

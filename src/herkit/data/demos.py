@@ -24,12 +24,15 @@ from typing import Any
 
 import numpy as np
 
+from herkit.core import faults
 from herkit.core.errors import HerkitError
+from herkit.core.files import sha256_file
 from herkit.core.spec import EnvSpec, RewardFn, success_key, success_of
 from herkit.data.episodes import EPISODE_KEYS, EpisodeBatch, episode_shapes
 from herkit.data.replay import ReplayBuffer
 
 FORMAT = "herkit-demos/1"
+CHECKSUMS = "herkit-checksums.json"  # sha256 of every file of a demo set herkit wrote
 
 
 class DemoError(HerkitError, ValueError):
@@ -245,6 +248,8 @@ def save(demos: DemoSet, path: Path, spec: EnvSpec) -> Path:
             "herkit_metadata": demos.metadata,
         }
     )
+    sums = {str(p.relative_to(tmp)): sha256_file(p) for p in sorted(tmp.rglob("*")) if p.is_file()}
+    (tmp / CHECKSUMS).write_text(json.dumps(sums, indent=1) + "\n")
     if path.exists():
         old = path.with_name(path.name + ".old")
         shutil.rmtree(old, ignore_errors=True)
@@ -280,10 +285,29 @@ def _minari_success(infos: Any) -> bool:
     return bool(np.asarray(infos[key])[-1]) if key else False
 
 
+def verify_checksums(data_path: Path, source: str) -> None:
+    """A demo set herkit wrote lists its files' sha256 (CHECKSUMS): each must still match."""
+    listed = data_path / CHECKSUMS
+    if not listed.is_file():
+        return  # written by another tool (or by herkit before it kept checksums)
+    try:
+        sums = json.loads(listed.read_text())
+    except ValueError:
+        raise DemoError(f"demos {source}: {CHECKSUMS} is corrupt") from None
+    for name, digest in sums.items():
+        path = data_path / name
+        if not path.is_file() or sha256_file(path) != digest:
+            raise DemoError(
+                f"demos {source}: {name} does not match its checksum (missing, changed or corrupted since herkit "
+                "wrote it); record the demo set again or restore it"
+            )
+
+
 def load_minari(source: str) -> DemoSet:
     from minari import MinariDataset
 
     data_path = _minari_data_path(source)
+    verify_checksums(data_path, source)
     try:
         meta = json.loads((data_path / "metadata.json").read_text())
         dataset = MinariDataset(data_path)
@@ -434,6 +458,7 @@ class DemoRecorder:
         """Keep the successful episodes of ``batch``, test episodes of ``epoch`` (numbered from 1)."""
         self.recorded = concat(self.recorded, successful(batch, self.spec.env_id, self.reward_fn, epoch=epoch))
         if self.recorded.n_episodes:
+            faults.point("demos.saving")
             save(self.recorded, self.path, self.spec)
 
     def restore(self, epoch: int) -> None:

@@ -167,6 +167,14 @@ def continue_run(
     fixed = sorted(set(overrides) - allowed)
     if fixed:
         raise UsageError(f"--resume cannot change {', '.join(fixed)} (only {', '.join(sorted(allowed))})")
+    run = RunDir(run_dir)
+    if run_dir.is_dir() and not run.has_checkpoint() and run.config_json.is_file():
+        # Stopped before its first epoch ended (a kill -9, a failed first write): nothing to resume
+        # but its settings. It starts again from them, the same run it would have been.
+        saved = from_dict(json.loads(run.config_json.read_text())["config"])
+        config = make_config({**flat(saved), **overrides, "run_dir": str(run_dir)}, quiet=True, saved=True)
+        echo(f"{run_dir} has no checkpoint yet (it stopped before its first epoch ended): starting it again")
+        return start(config, flat(config), argv=argv, callback=callback, echo=echo)
     with _world(overrides.get("device", "auto")) as world:
         echo = echo if world.main else _silent
         if world.size == 1 and (n := processes_of(run_dir)) > 1:  # a --processes run: start its ranks again

@@ -11,6 +11,8 @@ file crafted to run code on load is refused.
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
 import pickle
@@ -22,11 +24,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from herkit.core import faults
 from herkit.core.errors import HerkitError
 from herkit.core.files import atomic_write, atomic_write_text, fsync_dir, sha256_file
 
 FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
+MANIFEST_PREV = "manifest.prev.json"
+PENDING = ".pending"  # the manifest key of a file written under its temp name, not yet renamed
 
 
 class CheckpointError(HerkitError, RuntimeError):
@@ -34,23 +39,69 @@ class CheckpointError(HerkitError, RuntimeError):
 
 
 def _read_manifest(directory: Path) -> dict[str, dict[str, Any]]:
+    """The manifest's entries; {} if there is none. A manifest that does not match its own checksum
+    (or does not parse) is replaced by the one before it, manifest.prev.json, with a warning: its
+    entries lack the newest files, so they count as unverified and the previous state is used."""
+    if not (directory / MANIFEST).exists() and not (directory / MANIFEST_PREV).exists():
+        return {}  # no manifest at all: a directory herkit did not write (files load as they are)
+    for i, name in enumerate((MANIFEST, MANIFEST_PREV)):
+        path = directory / name
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            data = None
+        if isinstance(data, dict) and "entries" not in data:  # written before manifests had a checksum
+            return data
+        if isinstance(data, dict) and data.get("sha256") == _digest(data.get("entries")):
+            if i > 0:
+                warn_once(f"{directory / MANIFEST} is corrupt (it does not match its checksum); using {name}")
+            return dict(data["entries"])
+    warn_once(f"{directory / MANIFEST} and its previous version are corrupt; no checkpoint can be verified")
+    return {"__corrupt__": {}}
+
+
+def _valid(path: Path) -> bool:
     try:
-        data = json.loads((directory / MANIFEST).read_text())
-        return data if isinstance(data, dict) else {}
+        data = json.loads(path.read_text())
     except (OSError, ValueError):
-        return {}
+        return False
+    return isinstance(data, dict) and ("entries" not in data or data.get("sha256") == _digest(data["entries"]))
+
+
+def _digest(entries: Any) -> str:
+    return hashlib.sha256(json.dumps(entries, sort_keys=True).encode()).hexdigest()
 
 
 def _write_manifest(directory: Path, manifest: dict[str, dict[str, Any]]) -> None:
-    atomic_write_text(directory / MANIFEST, json.dumps(manifest, indent=1, sort_keys=True))
+    current = directory / MANIFEST
+    if current.exists() and _valid(current):  # a copy first: a kill between the two writes leaves both readable
+        previous = current.read_bytes()
+        atomic_write(directory / MANIFEST_PREV, lambda f: f.write(previous))
+    text = json.dumps({"entries": manifest, "sha256": _digest(manifest)}, indent=1, sort_keys=True)
+    atomic_write_text(current, text)
 
 
 def _record(directory: Path, name: str, digest: str, rotated_from: str | None = None, **extra: Any) -> None:
     manifest = _read_manifest(directory)
+    manifest.pop("__corrupt__", None)
     if rotated_from is not None and rotated_from in manifest:
         manifest[_prev_name(rotated_from)] = manifest[rotated_from]
+    manifest.pop(name + PENDING, None)
     manifest[name] = {"sha256": digest, "size": (directory / name).stat().st_size, **extra}
     _write_manifest(directory, manifest)
+
+
+def _record_pending(directory: Path, name: str, digest: str) -> None:
+    """Before a file gets its real name: its digest, so that a kill between the renames and the final
+    record still leaves it verifiable (a file is good if its digest is any the manifest recorded)."""
+    manifest = _read_manifest(directory)
+    manifest.pop("__corrupt__", None)
+    manifest[name + PENDING] = {"sha256": digest}
+    _write_manifest(directory, manifest)
+
+
+def _known_digests(manifest: dict[str, dict[str, Any]]) -> set[str]:
+    return {entry["sha256"] for entry in manifest.values() if isinstance(entry, dict) and "sha256" in entry}
 
 
 def _prev_name(name: str) -> str:
@@ -58,25 +109,44 @@ def _prev_name(name: str) -> str:
     return f"{stem}.prev.{ext}" if dot else f"{name}.prev"
 
 
+_warned: set[str] = set()
+
+
+def warn_once(text: str) -> None:
+    """A warning printed once per process, however many times the same file is read."""
+    if text not in _warned:
+        _warned.add(text)
+        warnings.warn(text, stacklevel=3)
+
+
 def save(path: Path, state: dict[str, Any]) -> None:
-    """Save a weights_only-loadable state dict at ``path``, keeping the previous one as .prev."""
+    """Save a weights_only-loadable state dict at ``path``, keeping the previous one as .prev.
+
+    The state is serialised in memory first, so that a full disk surfaces as the OSError of a plain
+    write (ENOSPC), not as an error from inside torch's zip writer."""
     path.parent.mkdir(parents=True, exist_ok=True)
     state = {"format_version": FORMAT_VERSION, **state}
+    buf = io.BytesIO()
+    torch.save(state, buf)
     tmp = path.with_name(path.name + ".tmp")
     try:
         with open(tmp, "wb") as f:
-            torch.save(state, f)
+            f.write(buf.getbuffer())
             f.flush()
             os.fsync(f.fileno())
         digest = sha256_file(tmp)
+        _record_pending(path.parent, path.name, digest)
+        faults.point("checkpoint.tmp")
         rotated = path.exists()
         if rotated:
             os.replace(path, path.with_name(_prev_name(path.name)))
+            faults.point("checkpoint.rotated")
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
     fsync_dir(path.parent)
+    faults.point("checkpoint.replaced")
     _record(
         path.parent,
         path.name,
@@ -86,10 +156,24 @@ def save(path: Path, state: dict[str, Any]) -> None:
     )
 
 
+def recorded_epoch(path: Path) -> int | None:
+    """The epoch of the state in checkpoint ``path`` (as its manifest recorded it; read from the file if
+    the manifest does not say), or None without a usable file."""
+    entry = _read_manifest(path.parent).get(path.name, {})
+    if isinstance(entry, dict) and entry.get("epoch") is not None:
+        return int(entry["epoch"])
+    if not path.is_file():
+        return None
+    try:
+        return int(_torch_load(path).get("progress", {}).get("epoch"))
+    except (CheckpointError, TypeError, ValueError):
+        return None
+
+
 def save_arrays(path: Path, arrays: dict[str, np.ndarray]) -> str:
     """Save arrays as an uncompressed .npz (no pickle), atomically; record and return its sha256."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    digest = atomic_write(path, lambda f: np.savez(f, **arrays))  # type: ignore[arg-type]
+    digest = atomic_write(path, lambda f: np.savez(f, **arrays), fault="buffer.tmp")  # type: ignore[arg-type]
     _record(path.parent, path.name, digest)
     return digest
 
@@ -145,6 +229,7 @@ def load(path: Path) -> dict[str, Any]:
     """Load a checkpoint, verifying it against the manifest; fall back to NAME.prev.pt if it is bad."""
     path = Path(path)
     manifest = _read_manifest(path.parent)
+    known = _known_digests(manifest)
     candidates = [path, path.with_name(_prev_name(path.name))]
     problems: list[str] = []
     for i, candidate in enumerate(candidates):
@@ -152,9 +237,10 @@ def load(path: Path) -> dict[str, Any]:
             if i == 0:
                 problems.append(f"{candidate.name} is missing")
             continue
-        recorded = manifest.get(candidate.name, {}).get("sha256")  # files herkit did not write here: none
-        if recorded is not None and sha256_file(candidate) != recorded:
-            problems.append(f"{candidate.name} does not match its recorded checksum (cut-off write or corruption)")
+        if manifest and sha256_file(candidate) not in known:  # files herkit did not write here: no manifest
+            what = "cannot be verified (its manifest is corrupt)" if "__corrupt__" in manifest else (
+                "does not match its recorded checksum (cut-off write or corruption)")  # fmt: skip
+            problems.append(f"{candidate.name} {what}")
             continue
         try:
             state = _torch_load(candidate)
@@ -164,6 +250,6 @@ def load(path: Path) -> dict[str, Any]:
             problems.append(str(exc))
             continue
         if i > 0:
-            warnings.warn(f"{'; '.join(problems)}; using the previous checkpoint {candidate}", stacklevel=2)
+            warn_once(f"{'; '.join(problems)}; using the previous checkpoint {candidate}")
         return state
     raise CheckpointError(f"no usable checkpoint at {path}: {'; '.join(problems)}")

@@ -16,6 +16,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from herkit.agents.exploration import ActFn, Exploration, PolicySampling, behaviour
+from herkit.core import faults
 from herkit.core.envs import EnvSpec, make_env
 from herkit.core.errors import FaultError
 from herkit.core.spec import success_of
@@ -28,7 +29,12 @@ StepResult = tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, np
 
 
 class WorkerError(FaultError):
-    """A rollout worker process died or raised."""
+    """A rollout worker process died or raised, or an env failed in step()."""
+
+
+class EnvDataError(WorkerError):
+    """An env returned data that must not reach the buffer: NaN or inf, a changed shape, a reward that
+    disagrees with its compute_reward."""
 
 
 def _stack(observations: Sequence[dict[str, Any]]) -> dict[str, np.ndarray]:
@@ -46,26 +52,68 @@ class Stepper(Protocol):
 
 
 class _Envs:
-    """A list of envs stepped in this process."""
+    """A list of envs stepped in this process. Every step is checked before anything stores it: an
+    env that raises, an observation of another shape or with a NaN or inf, a reward that disagrees with
+    the env's own ``compute_reward`` (the goal-env invariant HER relies on) is a WorkerError naming the
+    env, the seed of its episode, the step and the key, and nothing of that step is kept."""
 
     def __init__(self, env_id: str, n: int, fast_obs: bool, kwargs: dict[str, Any]) -> None:
+        self.env_id = env_id
         self.envs = [make_env(env_id, kwargs, fast_obs=fast_obs) for _ in range(n)]
         self.n_envs = n
         self._last: list[tuple[Any, ...]] = []  # each env's last step, repeated while it is not stepped
+        self.seeds: list[int] = [0] * n
+        self.t = 0
+        self.shapes: dict[str, tuple[int, ...]] = {}
 
     def reset(self, seeds: Seeds) -> dict[str, np.ndarray]:
-        return _stack([env.reset(seed=int(s))[0] for env, s in zip(self.envs, seeds, strict=True)])
+        self.seeds, self.t = [int(s) for s in seeds], 0
+        observations = [env.reset(seed=int(s))[0] for env, s in zip(self.envs, seeds, strict=True)]
+        self.shapes = {k: np.shape(v) for k, v in observations[0].items()}
+        for i, o in enumerate(observations):
+            self._check(i, o)
+        return _stack(observations)
+
+    def _where(self, i: int) -> str:
+        return f"{self.env_id} (env {i}, episode seed {self.seeds[i]}) at step {self.t}"
+
+    def _check(self, i: int, obs: dict[str, Any], reward: Any = None, info: Any = None) -> None:
+        for key, shape in self.shapes.items():
+            value = np.asarray(obs.get(key)) if isinstance(obs, dict) and key in obs else None
+            if value is None or value.shape != shape:
+                got = "no such key" if value is None else f"shape {value.shape}"
+                raise EnvDataError(f"{self._where(i)}: observation[{key!r}] has {got}, not {shape} as at reset")
+            if value.dtype.kind in "fc" and not np.isfinite(value).all():
+                raise EnvDataError(f"{self._where(i)}: observation[{key!r}] holds NaN or inf: {value.tolist()}")
+        if reward is None:
+            return
+        if not np.isfinite(reward):
+            raise EnvDataError(f"{self._where(i)}: the reward is {reward}")
+        env: Any = self.envs[i].unwrapped
+        recomputed = float(np.asarray(env.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)))
+        if not np.isclose(recomputed, float(reward), rtol=1e-5, atol=1e-6):
+            raise EnvDataError(
+                f"{self._where(i)}: step() returned reward {float(reward)} but compute_reward(achieved_goal, "
+                f"desired_goal, info) gives {recomputed}; HER relabels with compute_reward, so they must agree"
+            )
 
     def step(self, actions: np.ndarray, active: np.ndarray | None = None) -> StepResult:
         """Step the envs; with ``active``, only those (an env whose episode ended is not stepped again:
         its row repeats its last observation, with reward 0)."""
-        if active is None:
-            results = [env.step(a) for env, a in zip(self.envs, actions, strict=True)]
-        else:
-            results = [
-                env.step(a) if on else self._last[i]
-                for i, (env, a, on) in enumerate(zip(self.envs, actions, active, strict=True))
-            ]
+        self.t += 1
+        results = []
+        for i, (env, a) in enumerate(zip(self.envs, actions, strict=True)):
+            if active is not None and not active[i]:
+                results.append(self._last[i])
+                continue
+            try:
+                faults.point("env.step")
+                result = env.step(a)
+            except Exception as exc:  # the env's own failure: say which env and episode
+                text = f"{type(exc).__name__}: {exc}".splitlines()[0]
+                raise WorkerError(f"{self._where(i)}: step() raised {text}") from None
+            self._check(i, result[0], result[1], result[4])
+            results.append(result)
         self._last = [(r[0], 0.0, False, False, r[4]) for r in results]
         obs = _stack([r[0] for r in results])
         reward = np.asarray([r[1] for r in results], np.float32)
@@ -350,6 +398,8 @@ def run_many(
     """Deterministic episodes in rounds of ``pool.n_envs``; extras of the last round are dropped."""
     batches: list[EpisodeBatch] = []
     while sum(b.success.shape[0] for b in batches) < n_episodes:
+        if batches:
+            faults.point("test.round")
         seeds = rng.integers(0, 2**31 - 1, size=pool.n_envs)
         batches.append(run_episodes(pool, spec, act, seeds, timers=timers))
     episodes = {k: np.concatenate([b.episodes[k] for b in batches])[:n_episodes] for k in batches[0].episodes}

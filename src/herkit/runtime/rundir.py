@@ -76,7 +76,9 @@ class RunDir:
         return self.checkpoints(rank) / "latest.pt"
 
     def has_checkpoint(self) -> bool:
-        return self.latest().exists()
+        """Whether a checkpoint was ever completed here (latest.pt, or latest.prev.pt after a kill that
+        left the new one half in place)."""
+        return self.latest().exists() or self.latest().with_name("latest.prev.pt").exists()
 
     @property
     def exported_policy(self) -> Path:

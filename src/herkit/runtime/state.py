@@ -8,13 +8,17 @@ stays resumable); rank 0 also writes ``best.pt`` (no buffer) at each new best te
 from __future__ import annotations
 
 import dataclasses
+import errno
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import torch
 
+from herkit.core import faults
 from herkit.core.config import Config, from_dict
 from herkit.core.errors import TrainingError
+from herkit.core.files import sha256_file
 from herkit.data.replay import ReplayBuffer
 from herkit.runtime import checkpoint, distributed
 from herkit.runtime.checkpoint import CheckpointError
@@ -30,18 +34,28 @@ class Checkpoints:
     """One rank's checkpoint files of a run."""
 
     def __init__(self, run: RunDir, world: World, save_buffer: bool) -> None:
-        self.dir = run.checkpoints(world.rank)
+        self.run, self.dir = run, run.checkpoints(world.rank)
         self.main, self.save_buffer = world.main, save_buffer
         self.buffer_file: str | None = None  # the snapshot that latest.pt names
 
     def save(self, state: dict[str, Any], buffer: ReplayBuffer, position: tuple[int, int], best: bool) -> None:
         """latest.pt with a buffer snapshot and, if ``best`` (rank 0), best.pt. A failed write
         (a full disk, say) raises TrainingError and leaves the previous files intact."""
+        self.guard(lambda: self._save(state, buffer, position, best))
+
+    def guard(self, write: Callable[[], None]) -> None:
+        """Run one of the run's writes; a failed one (a full disk, a read-only file system) becomes one
+        line that names the directory and what to do, the previous files intact."""
         try:
-            self._save(state, buffer, position, best)
+            write()
         except OSError as exc:
+            where = exc.filename or self.dir
+            advice = {errno.ENOSPC: "free some space", errno.EDQUOT: "free some space (disk quota)",
+                      errno.EROFS: "make it writable", errno.EACCES: "make it writable"}.get(
+                          exc.errno or 0, "fix the cause")  # fmt: skip
             raise TrainingError(
-                f"cannot write a checkpoint in {self.dir}: {exc.strerror or exc}; the previous checkpoint is intact"
+                f"cannot write {where}: {exc.strerror or exc}; the last good checkpoint in {self.dir} is intact; "
+                f"{advice}, then continue with: herkit train --resume {self.run.path}"
             ) from None
 
     def _save(self, state: dict[str, Any], buffer: ReplayBuffer, position: tuple[int, int], best: bool) -> None:
@@ -54,11 +68,27 @@ class Checkpoints:
             self.buffer_file = None
         snapshot = {"file": self.buffer_file if sha else None, "sha256": sha, "episodes": len(buffer)}
         checkpoint.save(self.dir / "latest.pt", {**state, "buffer": snapshot})
+        faults.point("checkpoint.latest")
         if best and self.main:  # the policy and state at the best test success; no buffer snapshot
-            checkpoint.save(self.dir / "best.pt", {**state, "buffer": {**snapshot, "file": None, "sha256": None}})
+            self.save_best(state, len(buffer))
         for path in self.dir.glob("buffer-*.npz"):
             if path.name not in {self.buffer_file, previous}:
                 path.unlink(missing_ok=True)
+
+    def save_best(self, state: dict[str, Any], episodes: int) -> None:
+        checkpoint.save(self.dir / "best.pt", {**state, "buffer": {"file": None, "sha256": None, "episodes": episodes}})
+
+    def complete_epoch_end(self, state: dict[str, Any], episodes: int) -> None:
+        """On resume at an epoch boundary: if that epoch was a new best but a kill came between its
+        latest.pt and its best.pt, write best.pt now (from the same state), as the epoch would have."""
+        progress = state["progress"]
+        rows = progress["rows"]
+        if not self.main or progress["cycle"] != 0 or not rows:
+            return
+        if not rows[-1]["test/success_rate"] >= progress["best_success"]:  # not a best (or NaN: no tests)
+            return
+        if checkpoint.recorded_epoch(self.dir / "best.pt") != progress["epoch"]:
+            self.guard(lambda: self.save_best(state, episodes))
 
     def load_buffer(self, state: dict[str, Any], buffer: ReplayBuffer) -> bool:
         """Fill ``buffer`` from the snapshot ``state`` names; False if it was saved without one."""
@@ -78,6 +108,34 @@ def processes_of(run_dir: Path) -> int:
     return int(state.get("world", {}).get("size", 1))
 
 
+def _buffer_problem(directory: Path, state: dict[str, Any]) -> str | None:
+    """Why the buffer snapshot a checkpoint names cannot be used (missing, or not its checksum), or None."""
+    info = state.get("buffer", {})
+    if not info.get("file"):
+        return None
+    path = directory / info["file"]
+    if not path.is_file():
+        return f"{path.name} (the replay buffer of {directory / 'latest.pt'}) is missing"
+    if info.get("sha256") and sha256_file(path) != info["sha256"]:
+        return f"{path.name} does not match the checksum its checkpoint recorded (corruption)"
+    return None
+
+
+def _with_good_buffer(path: Path, state: dict[str, Any]) -> dict[str, Any]:
+    """``state``, or the previous checkpoint if ``state``'s buffer snapshot is bad (never a resume that
+    silently differs); a CheckpointError if neither has a good one."""
+    problem = _buffer_problem(path.parent, state)
+    if problem is None:
+        return state
+    previous = path.with_name("latest.prev.pt")
+    if previous.is_file() and path.name == "latest.pt":
+        older = checkpoint.load(previous)
+        if _buffer_problem(path.parent, older) is None:
+            checkpoint.warn_once(f"{problem}; using the previous checkpoint {previous}")
+            return older
+    raise CheckpointError(f"cannot resume from {path.parent}: {problem}, and no earlier checkpoint has a good one")
+
+
 def load_resume_state(run_dir: Path, world: World = SINGLE) -> tuple[Config, dict[str, Any]]:
     """The config and state to resume ``run_dir`` from its latest good checkpoint.
 
@@ -90,7 +148,7 @@ def load_resume_state(run_dir: Path, world: World = SINGLE) -> tuple[Config, dic
     path = run.latest(world.rank)
     if world.rank > 0 and not path.exists() and not path.with_name("latest.prev.pt").exists():
         path = run.latest()  # no checkpoint of this rank: rank 0's says why
-    state = checkpoint.load(path)
+    state = _with_good_buffer(path, checkpoint.load(path))
     trained_by = int(state.get("world", {}).get("size", 1))
     if trained_by != world.size:  # every rank sees this before the first collective
         raise CheckpointError(
@@ -106,7 +164,7 @@ def load_resume_state(run_dir: Path, world: World = SINGLE) -> tuple[Config, dic
     common = min(distributed.gather_objects(position(state)))
     previous = path.with_name("latest.prev.pt")
     if position(state) != common and previous.exists():
-        state = checkpoint.load(previous)
+        state = _with_good_buffer(previous, checkpoint.load(previous))
     positions = distributed.gather_objects(position(state))
     if len(set(positions)) > 1:
         raise CheckpointError(
@@ -150,6 +208,7 @@ def restore(trainer: Trainer, state: dict[str, Any]) -> None:
     trainer.accumulator = EpochAccumulator.from_state(state["accumulator"])
     if trainer.recorder is not None:
         trainer.recorder.restore(trainer.progress.epoch)
+    trainer.checkpoints.complete_epoch_end(capture(trainer), int(state["buffer"]["episodes"]))
     if not trainer.checkpoints.load_buffer(state, trainer.buffer):
         trainer.echo(
             "resume: checkpoint has no replay buffer snapshot (--no-save-buffer); the buffer refills from scratch, "

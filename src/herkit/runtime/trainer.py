@@ -33,7 +33,7 @@ from herkit.agents.base import make_learner
 from herkit.agents.exploration import make_exploration
 from herkit.agents.normalizer import InputNormalizer
 from herkit.agents.policy import Policy
-from herkit.core import registry
+from herkit.core import faults, registry
 from herkit.core.config import Config, ConfigError, resolve
 from herkit.core.envs import probe
 from herkit.core.errors import TrainingError
@@ -189,12 +189,14 @@ class Trainer:
     def _cycle(self, collector: Collector) -> None:
         t = self.config.train
         batch = collector.collect(start_next=self.progress.cycle + 1 < t.cycles)
+        faults.point("cycle.collected")
         with self.timers("sample"):
             self.batches.store(batch.episodes)
         steps = int(batch.episodes["lengths"].sum())  # episodes may end before the time limit
         self.progress.env_steps += int(distributed.all_sum(np.array([steps]))[0]) if self.world.size > 1 else steps
         self.accumulator.add({"train/success_rate": float(batch.success.mean(dtype=np.float64))})
         for _ in range(t.batches_per_cycle):
+            faults.point("cycle.update")
             with self.timers("sample"):
                 tensor_batch = self.batches.next_batch()
             with self.timers("learner"):
@@ -220,8 +222,8 @@ class Trainer:
         test_timers = Timers()
         result = run_many(pool, self.spec, self.policy.act, n, self.rngs["test"], timers=test_timers)
         self.timers.seconds["test"] += sum(test_timers.seconds.values())
-        if self.recorder is not None:
-            self.recorder.add(result, epoch=self.progress.epoch + 1)  # numbered as in progress.csv
+        if (recorder := self.recorder) is not None:  # epochs numbered as in progress.csv
+            self.checkpoints.guard(lambda: recorder.add(result, epoch=self.progress.epoch + 1))
         # Every rank tests as many episodes: the mean over ranks is the mean over all episodes.
         means = np.array([result.success.mean(dtype=np.float64), result.returns.mean(dtype=np.float64)])
         success, returns = distributed.all_sum(means) / self.world.size
@@ -244,8 +246,9 @@ class Trainer:
             self.progress.best_success = test_success
         with self.timers("checkpoint"):
             self.save_checkpoint(best=best)
+            faults.point("epoch.checkpointed")
             if self.world.main:
-                write_progress(self.paths.progress, self.progress.rows)
+                self.checkpoints.guard(lambda: write_progress(self.paths.progress, self.progress.rows))
         self.stop_now = int(distributed.all_max(np.array([self.stop.signum or 0]))[0]) or None
         return row
 
