@@ -49,7 +49,7 @@ def wait_for_line(proc: subprocess.Popen[str], text: str, timeout: float = 120) 
     raise AssertionError(f"no {text!r} within {timeout} s")
 
 
-TIMING = ("wall_s", "epoch_s", "time/")
+TIMING = ("wall_s", "epoch_s", "time/", "mem/")
 
 
 def rows(run_dir: Path, timing: bool = False) -> list[dict[str, str]]:

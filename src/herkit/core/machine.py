@@ -16,6 +16,13 @@ if TYPE_CHECKING:
 CORES_VARIABLE = "HERKIT_CORES"
 
 
+def peak_rss_mb() -> float:
+    """The highest resident set size of this process so far, in MB (Linux reports it in KB)."""
+    import resource
+
+    return round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1)
+
+
 def available_cores() -> int:
     """CPU cores this process may use: its affinity mask, or fewer if HERKIT_CORES says so."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)

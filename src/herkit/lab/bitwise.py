@@ -17,7 +17,7 @@ import torch
 from herkit.core.spec import EnvSpec
 from herkit.data.replay import ReplayBuffer
 
-TIMING = ("wall_s", "epoch_s", "time/")
+TIMING = ("wall_s", "epoch_s", "time/", "mem/")  # what differs from run to run by its nature
 
 
 def progress(run: Path) -> list[dict[str, str]]:

@@ -37,7 +37,7 @@ from herkit.core import faults, registry
 from herkit.core.config import Config, ConfigError, resolve
 from herkit.core.envs import probe
 from herkit.core.errors import TrainingError
-from herkit.core.machine import available_cores, resolve_device
+from herkit.core.machine import available_cores, peak_rss_mb, resolve_device
 from herkit.core.timing import Timers
 from herkit.data import demos
 from herkit.data.batches import BatchSampler
@@ -239,6 +239,7 @@ class Trainer:
         self.accumulator = EpochAccumulator()
         # Where the epoch's time went; the checkpoint and log time of an epoch shows in the next row.
         row.update({f"time/{k}_s": round(v, 3) for k, v in sorted(self.timers.pop().items())})
+        row["mem/peak_rss_mb"] = peak_rss_mb()  # this process's, so far (what the machine must hold)
         self.progress.rows.append(row)
         # Ties go to the later epoch: equally good on the test episodes, and trained longer.
         best = test_success >= self.progress.best_success
