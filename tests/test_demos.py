@@ -257,6 +257,9 @@ def test_truncated_and_missing_demo_files(tmp_path, capsys):
     data = path / "main_data.hdf5"
     data.write_bytes(data.read_bytes()[:2000])
     code, err = train_error(capsys, "--demos", str(path), "--out", str(tmp_path / "r"))
+    assert code == 2 and "main_data.hdf5 does not match its checksum" in err and "\n" not in err
+    (path / "herkit-checksums.json").unlink()  # a set from another tool: no checksums, the reader says why
+    code, err = train_error(capsys, "--demos", str(path), "--out", str(tmp_path / "r1"))
     assert code == 2 and "cannot read demos" in err and "\n" not in err
     code, err = train_error(capsys, "--demos", str(tmp_path / "nothing"), "--out", str(tmp_path / "r2"))
     assert code == 2 and "no demo file or directory" in err
