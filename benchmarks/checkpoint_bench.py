@@ -9,13 +9,15 @@ each epoch end (the buffer snapshot, .npz + sha256, and latest.pt with networks,
 normalisers and RNGs, all fsynced), the load and verification of both, and a whole resume (a new
 Trainer restored from the checkpoint, its buffer refilled from the snapshot). Peak memory is the
 process's resident set at its highest during each step (Linux: VmHWM, reset before each step), and
-the resident set before it. Prints a table and writes JSON.
+the resident set before it (the resume runs in a process of its own, as a real one does). Prints a
+table and writes JSON.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import subprocess
 import sys
 import tempfile
 import time
@@ -56,7 +58,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--transitions", type=int, default=1_000_000, help="buffer size per worker")
     parser.add_argument("--dir", default=None, help="where to write (default: a temp dir)")
     parser.add_argument("--json", default=None)
+    parser.add_argument("--resume-only", metavar="RUN", help=argparse.SUPPRESS)  # the resume, in its own process
     args = parser.parse_args(argv)
+    if args.resume_only:
+        step: dict = {}
+
+        def resume() -> Trainer:
+            saved, state = load_resume_state(Path(args.resume_only))
+            return Trainer(saved, Path(args.resume_only), resume_state=state, echo=lambda s: None)
+
+        resumed = measured(step, resume)
+        print(json.dumps({**step, "episodes": len(resumed.buffer)}))  # type: ignore[attr-defined]
+        return 0
     steps: dict[str, dict] = {"trainer": {}, "fill": {}, "save": {}, "load": {}, "resume": {}}
     with tempfile.TemporaryDirectory(dir=args.dir) as tmp:
         settings = {"env_id": args.env, "workers": args.workers, "buffer_size": args.transitions, "device": "cpu"}
@@ -82,18 +95,16 @@ def main(argv: list[str] | None = None) -> int:
             checkpoint.load_arrays(ckpt / state["buffer"]["file"], state["buffer"]["sha256"])
 
         measured(steps["load"], load)
-        del trainer
-
-        def resume() -> Trainer:
-            saved, state = load_resume_state(run)
-            return Trainer(saved, run, resume_state=state, echo=lambda s: None)
-
-        resumed = measured(steps["resume"], resume)
-        assert len(resumed.buffer) == buf.capacity  # type: ignore[attr-defined]
+        capacity, horizon = buf.capacity, buf.spec.horizon
+        # A resume is a new process: measured in one, so that nothing of this one's memory counts.
+        out = subprocess.run([sys.executable, __file__, "--resume-only", str(run)], capture_output=True, text=True,
+                             check=True).stdout  # fmt: skip
+        steps["resume"] = json.loads(out.splitlines()[-1])
+        assert steps["resume"]["episodes"] == capacity
     result = {
         "env": args.env,
         "workers": args.workers,
-        "transitions": buf.capacity * buf.spec.horizon,
+        "transitions": capacity * horizon,
         "buffer_ram_mb": round(in_ram / 1e6, 1),
         "files_mb": {k: round(v / 1e6, 1) for k, v in sizes.items()},
         "steps": steps,
