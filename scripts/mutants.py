@@ -94,7 +94,7 @@ MUTANTS: list[tuple[str, str, str, str]] = [
      "delta = targets[None, rows, None, :] - quantiles[:, rows, :, None]",
      "delta = targets[None, : rows.stop - start, None, :] - quantiles[:, rows, :, None]"),
     ("the critic targets never move (every learner)", "agents/base.py",
-     "pairs = [(self.critic, self.critic_target)]", "pairs = []"),
+     "= [(self.critic, self.critic_target)]", "= []"),
     ("SAC/TQC temperature starts at 1 whatever --init-ent-coef says", "agents/sac.py",
      "math.log(config.init_ent_coef), device=device", "0.0, device=device"),
     ("SAC/TQC target entropy -|A| x max_action", "agents/sac.py",
