@@ -147,3 +147,14 @@ def test_the_api_notebook_runs_in_a_real_kernel(tmp_path):
     ).execute()
     outputs = "".join(o.get("text", "") for c in notebook.cells if c.cell_type == "code" for o in c.get("outputs", []))
     assert "final test success" in outputs and "resumed to epoch 2" in outputs
+
+
+@pytest.mark.integration
+def test_processes_2_from_python_relaunches_as_ranks_and_returns_the_run_from_disk(tmp_path):
+    run = herkit.train("FetchReach-v4", epochs=1, workers=2, processes=2, out=tmp_path / "run", verbose=False, **TINY)
+    assert len(run.rows) == 1 and run.config.train.processes == 2 and run.policy.env_id == "FetchReach-v4"
+    assert (tmp_path / "run" / "checkpoints" / "rank1" / "latest.pt").exists()  # rank 1 trained its share
+    cli = run_herkit("train", *QUICK, "--epochs", "1", "--workers", "2", "--processes", "2", "--out",
+                     str(tmp_path / "cli"))  # fmt: skip
+    assert cli.returncode == 0, cli.stderr
+    assert rows(run.path) == rows(tmp_path / "cli")
