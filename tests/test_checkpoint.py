@@ -138,3 +138,23 @@ def test_arrays_round_trip_without_pickle(tmp_path):
         np.savez(tmp_path / "obj.npz", o=np.array([object()], dtype=object))
     with pytest.raises(CheckpointError):
         checkpoint.load_arrays(tmp_path / "obj.npz")
+
+
+def test_the_manifest_vouches_for_its_own_files_only_and_accepts_any_digest_it_recorded(tmp_path):
+    checkpoint.save(tmp_path / "latest.pt", {"progress": {"epoch": 1}, "w": torch.ones(2)})
+    beside = tmp_path / "exported.pt"  # written beside the checkpoints by another writer (herkit export)
+    torch.save({"format_version": checkpoint.FORMAT_VERSION, "w": torch.zeros(2)}, beside)
+    assert torch.equal(checkpoint.load(beside)["w"], torch.zeros(2))  # not the manifest's: loads as it is
+    # A new latest.pt renamed into place before the manifest named it: its pending digest vouches for it.
+    checkpoint.save(tmp_path / "latest.pt", {"progress": {"epoch": 2}, "w": torch.ones(2) * 2})
+    manifest = checkpoint._read_manifest(tmp_path)
+    manifest["latest.pt.pending"] = manifest.pop("latest.pt")
+    checkpoint._write_manifest(tmp_path, manifest)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no fallback: the new file itself verifies
+        assert checkpoint.load(tmp_path / "latest.pt")["progress"]["epoch"] == 2
+    data = bytearray((tmp_path / "latest.pt").read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    (tmp_path / "latest.pt").write_bytes(bytes(data))
+    with pytest.warns(UserWarning, match="does not match its recorded checksum"):
+        assert checkpoint.load(tmp_path / "latest.pt")["progress"]["epoch"] == 1

@@ -100,6 +100,16 @@ def _record_pending(directory: Path, name: str, digest: str) -> None:
     _write_manifest(directory, manifest)
 
 
+def _managed(manifest: dict[str, dict[str, Any]], name: str) -> bool:
+    """Whether the manifest vouches for files of this name: it recorded the name (or it pending, or, for a
+    NAME.prev.pt, the NAME.pt it was rotated from). Other files (an export written beside the
+    checkpoints, a directory herkit did not write) load as they are."""
+    if "__corrupt__" in manifest:
+        return True
+    rotated_from = name.replace(".prev.", ".", 1) if ".prev." in name else None
+    return any(n in manifest for n in (name, name + PENDING, rotated_from) if n)
+
+
 def _known_digests(manifest: dict[str, dict[str, Any]]) -> set[str]:
     return {entry["sha256"] for entry in manifest.values() if isinstance(entry, dict) and "sha256" in entry}
 
@@ -237,7 +247,7 @@ def load(path: Path) -> dict[str, Any]:
             if i == 0:
                 problems.append(f"{candidate.name} is missing")
             continue
-        if manifest and sha256_file(candidate) not in known:  # files herkit did not write here: no manifest
+        if _managed(manifest, candidate.name) and sha256_file(candidate) not in known:
             what = "cannot be verified (its manifest is corrupt)" if "__corrupt__" in manifest else (
                 "does not match its recorded checksum (cut-off write or corruption)")  # fmt: skip
             problems.append(f"{candidate.name} {what}")
