@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from herkit.agents.networks import ACTORS, Actor, GaussianActor
+from herkit.agents.networks import ACTORS, Actor
 from herkit.agents.normalizer import InputNormalizer
 from herkit.core.spec import EnvSpec
 
@@ -44,11 +44,12 @@ class Policy:
 
     @torch.no_grad()
     def sample(self, obs: np.ndarray, goal: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """Batched actions sampled from a stochastic (SAC / TQC) policy, the noise drawn from ``rng``."""
+        """Batched actions sampled from a stochastic (tanh-Gaussian) policy, the noise drawn from ``rng``."""
         actor = self.actor
-        if not isinstance(actor, GaussianActor):
+        if not actor.stochastic:
             raise TypeError("sample() needs a stochastic policy (tanh-Gaussian); deterministic ones explore with noise")
-        mean, log_std = (x.cpu().numpy().astype(np.float64) for x in self._run(actor.distribution, obs, goal))
+        distribution = actor.distribution  # type: ignore[attr-defined]  # every stochastic actor has one
+        mean, log_std = (x.cpu().numpy().astype(np.float64) for x in self._run(distribution, obs, goal))
         u = mean + np.exp(log_std) * rng.standard_normal(mean.shape)
         return (actor.max_action * np.tanh(u)).astype(np.float32)
 
