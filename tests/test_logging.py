@@ -28,9 +28,12 @@ def test_progress_csv_round_trip_keeps_columns_order_and_missing_values(tmp_path
     assert math.isnan(back[0]["updates"])  # a standard column no row had
 
 
-def test_tensorboard_writes_finite_scalars_by_epoch_and_purges_on_resume(tmp_path):
+@pytest.mark.parametrize("uid", [0, 9])  # 9: the resumed writer's counter, 10, sorts before 9 by name
+def test_tensorboard_writes_finite_scalars_by_epoch_and_purges_on_resume(tmp_path, monkeypatch, uid):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.summary.writer import event_file_writer
 
+    monkeypatch.setattr(event_file_writer, "_global_uid", event_file_writer.AtomicCounter(uid))
     tb = TensorBoard(tmp_path, purge_step=None)
     for epoch in (1, 2, 3):
         tb.log({"epoch": epoch, "test/success_rate": epoch / 10, "loss/critic": float("nan")})

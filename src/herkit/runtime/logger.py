@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -50,6 +51,18 @@ def read_progress(path: Path) -> list[dict[str, float]]:
         return [{k: float(v) if v != "" else math.nan for k, v in row.items()} for row in csv.DictReader(f)]
 
 
+def _after_existing_events(directory: Path) -> None:
+    """Readers take event files in name order, and a name starts with the second it was made in, then a
+    per-process counter that sorts 10 before 9: a writer made in the same second as an earlier one of
+    this process (a quick resume from Python) could sort first, and its purge of the resumed epochs
+    would be undone. Wait (at most a second) until this writer's name sorts after every existing one."""
+    stamps = [
+        int(p.name.split(".")[3]) for p in directory.glob("events.out.tfevents.*") if p.name.split(".")[3].isdigit()
+    ]
+    while stamps and int(time.time()) <= max(stamps):
+        time.sleep(0.05)
+
+
 class TensorBoard:
     """Scalars per epoch; on resume, events after the resumed epoch are purged, never duplicated."""
 
@@ -57,6 +70,8 @@ class TensorBoard:
         """``directory=None`` logs nothing (the ranks other than 0 of a distributed run)."""
         from torch.utils.tensorboard import SummaryWriter
 
+        if directory is not None:
+            _after_existing_events(directory)
         self.writer = SummaryWriter(str(directory), purge_step=purge_step) if directory is not None else None
 
     def log(self, row: dict[str, Any]) -> None:
