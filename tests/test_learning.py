@@ -29,6 +29,8 @@ def test_fetch_reach_learns_within_a_few_epochs(tmp_path, algo):
         "0",
         "--device",
         "cpu",
+        "--threads",
+        "1",  # the suite runs two test files at a time, one per core
         "--out",
         str(run),
     )
@@ -49,7 +51,8 @@ def test_an_env_that_ends_episodes_on_success_learns_through_the_cli(tmp_path):
     run = tmp_path / "point"
     r = run_herkit(
         "train", "--env", "tests.goal_envs:PointGoalEndsOnSuccess-v0", "--workers", "1", "--epochs", "12",
-        "--cycles", "10", "--hidden-size", "64", "--test-rollouts", "20", "--seed", "0", "--out", str(run),
+        "--cycles", "10", "--hidden-size", "64", "--test-rollouts", "20", "--seed", "0", "--threads", "1",
+        "--out", str(run),
     )  # fmt: skip
     assert r.returncode == 0, r.stderr
     success = column(run, "test/success_rate")
