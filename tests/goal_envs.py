@@ -23,10 +23,12 @@ class PointGoalEnv(gym.Env):
         terminate_at_step: int | None = None,
         success_key: str | None = "is_success",  # "success" as gymnasium-robotics' mazes; None: not reported
         vectorised: bool = True,
+        dims: int = 2,
     ):
-        box = spaces.Box(-np.inf, np.inf, (2,), np.float64)
+        box = spaces.Box(-np.inf, np.inf, (dims,), np.float64)
         self.observation_space = spaces.Dict({"observation": box, "achieved_goal": box, "desired_goal": box})
-        self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self.action_space = spaces.Box(-1.0, 1.0, (dims,), np.float32)
+        self.dims = dims
         self.distance_threshold, self.terminate_on_success, self.speed = distance_threshold, terminate_on_success, speed
         self.terminate_at_step, self.steps, self.success_key = terminate_at_step, 0, success_key
         self.vectorised = vectorised
@@ -46,7 +48,7 @@ class PointGoalEnv(gym.Env):
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
-        self.pos, self.goal = self.np_random.uniform(-1, 1, 2), self.np_random.uniform(-1, 1, 2)
+        self.pos, self.goal = self.np_random.uniform(-1, 1, self.dims), self.np_random.uniform(-1, 1, self.dims)
         self.steps = 0
         return self._obs(), {}
 
@@ -85,6 +87,42 @@ gym.register("PointGoalEndsOnSuccess-v0", entry_point=PointGoalEnv, max_episode_
              kwargs={"terminate_on_success": True})  # fmt: skip
 gym.register("NotAGoal-v0", entry_point=NotAGoalEnv, max_episode_steps=20)
 gym.register("WrongKeys-v0", entry_point=WrongKeysEnv, max_episode_steps=20)
+
+
+class BitFlipEnv(gym.Env):
+    """Bit flipping (the HER paper's first task) with a continuous action: each step flips the bit whose
+    action component is largest; reward -1 until the bits equal the goal's, all of them."""
+
+    def __init__(self, bits: int = 8):
+        box = spaces.Box(0.0, 1.0, (bits,), np.float64)
+        self.observation_space = spaces.Dict({"observation": box, "achieved_goal": box, "desired_goal": box})
+        self.action_space = spaces.Box(-1.0, 1.0, (bits,), np.float32)
+        self.bits = bits
+
+    def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
+        equal = np.all(np.abs(np.asarray(achieved_goal) - np.asarray(desired_goal)) < 0.5, axis=-1)
+        return -(~equal).astype(np.float32)
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {"observation": self.state.copy(), "achieved_goal": self.state.copy(), "desired_goal": self.goal.copy()}
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
+        super().reset(seed=seed)
+        self.state = self.np_random.integers(0, 2, self.bits).astype(np.float64)
+        self.goal = self.np_random.integers(0, 2, self.bits).astype(np.float64)
+        return self._obs(), {}
+
+    def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
+        bit = int(np.argmax(action))
+        self.state[bit] = 1.0 - self.state[bit]
+        reward = float(self.compute_reward(self.state, self.goal, None))
+        return self._obs(), reward, False, False, {"is_success": float(reward == 0.0)}
+
+
+# The generality benchmark's own envs (benchmarks/generality.py): a point mass in 3-D that takes 10-30
+# steps to reach its goal, and 8 bits to flip in 16 steps.
+gym.register("PointMass-v0", entry_point=PointGoalEnv, max_episode_steps=50, kwargs={"dims": 3, "speed": 0.1})
+gym.register("BitFlip-v0", entry_point=BitFlipEnv, max_episode_steps=16, kwargs={"bits": 8})
 
 
 def make_point_goal(**kwargs: Any) -> gym.Env:
