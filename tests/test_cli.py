@@ -139,6 +139,17 @@ def test_sigkill_mid_epoch_then_resume_matches_uninterrupted(tmp_path):
     assert len(events) >= 2  # a second writer after resume, which purges the replayed epochs
 
 
+def test_print_config_gives_an_env_beyond_fetch_its_own_defaults_with_their_reason(capsys):
+    assert main(["train", "--print-config", "--env", "tests.goal_envs:PointMass-v0"]) == 0
+    lines = {x.split(" = ")[0]: x for x in capsys.readouterr().out.splitlines() if " = " in x}
+    update = lines["target_update"]
+    assert update.startswith('target_update = "actor_step"') and "every other env" in update
+    assert lines["workers"].startswith("workers = 1 ") and lines["polyak"].startswith("polyak = 0.95 ")
+    assert main(["train", "--print-config", "--env", "FetchPush-v4"]) == 0
+    fetch = {x.split(" = ")[0]: x for x in capsys.readouterr().out.splitlines() if " = " in x}
+    assert fetch["target_update"].startswith('target_update = "cycle"') and fetch["workers"].startswith("workers = 4 ")
+
+
 def test_print_config_shows_the_smoothed_dimensions(capsys):
     assert main(["train", "--print-config", "--target-noise-dims", "0,1,2", "--env", "FetchPickAndPlace-v4"]) == 0
     line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("target_noise_dims"))

@@ -108,7 +108,25 @@ def test_auto_fields_follow_env_and_settings_and_explicit_values_win():
     assert resolve(make_config({"target_update": "actor_step"}), 50).agent.polyak == 0.995
     assert resolve(make_config({"target_update": "actor_step", "polyak": 0.9}), 50).agent.polyak == 0.9
     assert resolve(make_config(), 50).agent.polyak == 0.95
+    assert resolve(make_config({"env_id": "FetchPush-v4"}), 50).agent.target_update == "cycle"
     assert resolve(make_config(), 100).agent.gamma == pytest.approx(0.99)
+
+
+@pytest.mark.parametrize("env_id", ["tests.goal_envs:PointMass-v0", "PointMaze_UMaze-v3", "HandReach-v3"])
+def test_goal_envs_beyond_fetch_get_one_worker_and_targets_moved_5_percent_at_each_actor_step(env_id):
+    """The generality benchmark's defaults (issue 35); the paper's Fetch tasks keep the paper's recipe."""
+    other = resolve(make_config({"env_id": env_id}), 50)
+    assert (other.train.workers, other.agent.target_update, other.agent.polyak) == (1, "actor_step", 0.95)
+    assert other.train.cycles == 50
+    for fetch, workers in (("FetchPush-v4", 4), ("gymnasium_robotics:FetchPickAndPlace-v4", 4), ("FetchReach-v4", 1)):
+        paper = resolve(make_config({"env_id": fetch}), 50)
+        assert (paper.train.workers, paper.agent.target_update, paper.agent.polyak) == (workers, "cycle", 0.95)
+    explicit = {"env_id": env_id, "workers": 4, "target_update": "cycle", "polyak": 0.9}
+    chosen = resolve(make_config(explicit), 50)
+    assert (chosen.train.workers, chosen.agent.target_update, chosen.agent.polyak) == (4, "cycle", 0.9)
+    # actor_step asked for on a Fetch task keeps the TD3 paper's 0.995; elsewhere 0.95 as SB3's tau
+    assert resolve(make_config({"env_id": "FetchPush-v4", "target_update": "actor_step"}), 50).agent.polyak == 0.995
+    assert resolve(make_config({"env_id": env_id, "target_update": "actor_step"}), 50).agent.polyak == 0.95
     assert make_config().agent.gamma is AUTO and resolve(make_config(), 50).resolved
 
 

@@ -1,8 +1,10 @@
 """Configuration: frozen dataclasses, one help line per field.
 
 The defaults are the paper's recipe (its section VI) with OpenAI Baselines' HER
-semantics. Some defaults depend on the env or on other settings (gamma from the
-horizon, 10 cycles and 1 worker on FetchReach, the TD3 switches); such a field
+semantics, on the paper's Fetch tasks; other goal envs get one worker and targets
+moved at every actor step (the generality benchmark's finding). Some defaults depend
+on the env or on other settings (gamma from the horizon, 10 cycles and 1 worker on
+FetchReach, the TD3 switches); such a field
 holds ``AUTO`` until :func:`resolve` fills it, and only resolved configs reach the
 learner and the trainer (a saved config always holds concrete values).
 
@@ -146,8 +148,8 @@ class AgentConfig:
     polyak: float = _f(
         None,
         "target <- polyak * target + (1 - polyak) * online",
-        auto="0.95 with target_update cycle (the paper); 0.995 with actor_step (TD3), which moves the targets "
-        "20x per cycle",
+        auto="0.95 (the targets move 5% a time); on the paper's Fetch tasks 0.995 with target_update actor_step "
+        "(the TD3 paper's tau, 20 moves a cycle)",
         range=UNIT,
         baselines="polyak",
     )
@@ -205,9 +207,13 @@ class AgentConfig:
         2, "tqc: top quantiles per critic dropped from the pooled target (sb3-contrib: 2)", range=NON_NEGATIVE
     )
     target_update: str = _f(
-        "cycle",
-        "when target nets move: cycle (Baselines: once after each cycle's batches) | actor_step (TD3 paper)",
+        None,
+        "when target nets move: cycle (Baselines: once after each cycle's batches) | actor_step (after every "
+        "actor step, as the TD3 paper and SB3)",
         choices=TARGET_UPDATES,
+        auto="cycle on the paper's Fetch tasks (the paper's recipe); actor_step on every other env, with polyak "
+        "0.95 as SB3's tau = 0.05 (on goal envs beyond Fetch it reached 0.9 in several times fewer env steps: "
+        "docs/results.md, 'Goal envs at herkit's defaults')",
     )
     precision: str = _f(
         "fp32",
@@ -264,7 +270,8 @@ class TrainConfig:
     workers: int = _f(
         None,
         "the paper's MPI workers: N x episodes per cycle, N x test episodes, batch N x batch_size",
-        auto="1 on FetchReach, else 4 as the paper (one worker does not learn FetchPush in 20 epochs)",
+        auto="4 on the paper's Fetch tasks as the paper (one worker does not learn FetchPush in 20 epochs); 1 on "
+        "FetchReach, as Baselines, and on every other env (4x the updates per env step)",
         range=POSITIVE,
         baselines="num_cpu",
     )
@@ -573,24 +580,34 @@ def resolve(config: Config, horizon: int) -> Config:
     validate(config)
     a, t = config.agent, config.train
     algo = registry.get(a.algo)
-    reach = config.env.env_id.split(":")[-1].startswith("FetchReach")  # also gymnasium_robotics:FetchReach-v4
+    task = config.env.env_id.split(":")[-1]  # also gymnasium_robotics:FetchReach-v4
+    reach, fetch = task.startswith("FetchReach"), paper_task(config.env.env_id)
 
     def pick(value: Any, default: Any) -> Any:
         return default if value is AUTO else value
 
+    target_update = pick(a.target_update, "cycle" if fetch else "actor_step")
     agent = dataclasses.replace(
         a,
         gamma=pick(a.gamma, 1.0 - 1.0 / horizon),
-        polyak=pick(a.polyak, 0.995 if a.target_update == "actor_step" else 0.95),
+        target_update=target_update,
+        polyak=pick(a.polyak, 0.995 if fetch and target_update == "actor_step" else 0.95),
         **{name: pick(getattr(a, name), algo.defaults[name].value) for name in registry.PER_ALGO},
     )
     train = dataclasses.replace(
-        t, cycles=pick(t.cycles, 10 if reach else 50), workers=pick(t.workers, 1 if reach else 4)
+        t, cycles=pick(t.cycles, 10 if reach else 50), workers=pick(t.workers, 4 if fetch and not reach else 1)
     )
     resolved = dataclasses.replace(config, agent=agent, train=train)
     assert resolved.resolved, "a field marked auto has no rule in resolve()"
     validate(resolved)
     return resolved
+
+
+def paper_task(env_id: str) -> bool:
+    """Whether ``env_id`` is one of the paper's Fetch tasks (Reach, Push, Slide, PickAndPlace), whose
+    defaults are the paper's recipe; every other goal env gets the defaults the generality benchmark
+    chose (benchmarks/generality.py)."""
+    return env_id.split(":")[-1].startswith("Fetch")
 
 
 def validate(config: Config) -> None:
