@@ -296,7 +296,9 @@ class TrainConfig:
     )
     threads: int | None = _f(
         None,
-        "torch CPU threads per training process (default: its share of the cores; with overlap_rollouts, one fewer)",
+        "torch CPU threads per training process. Default: chosen each epoch between its share of the cores (with "
+        "overlap_rollouts, one fewer) and 1, by timing a cycle's updates with each (a machine that runs anything "
+        "else makes threads wait on each other: herkit.runtime.threads)",
         range=POSITIVE,
         resumable=True,
     )

@@ -51,6 +51,7 @@ from herkit.runtime.rollout import EnvPool, WorkerError, default_rollout_process
 from herkit.runtime.rundir import RunDir
 from herkit.runtime.signals import Interrupted, StopRequest
 from herkit.runtime.state import Checkpoints, capture, restore
+from herkit.runtime.threads import ThreadChooser
 
 STREAMS = ("sample", "explore", "env", "test")
 # Called after each epoch's checkpoint with the epoch's progress row and the policy; False stops the run.
@@ -94,6 +95,7 @@ class Trainer:
         self.local_workers = t.workers // world.size
         self.cores = max(1, available_cores() // world.local_size)  # this rank's share of the machine
         set_threads(t.threads, self.cores, t.overlap_rollouts)
+        self.threads = ThreadChooser(t.threads, torch.get_num_threads())
         self.rngs = rng_streams(t.seed, world.rank)
 
         self.demo_set, demo_buffer = None, None
@@ -195,12 +197,17 @@ class Trainer:
         steps = int(batch.episodes["lengths"].sum())  # episodes may end before the time limit
         self.progress.env_steps += int(distributed.all_sum(np.array([steps]))[0]) if self.world.size > 1 else steps
         self.accumulator.add({"train/success_rate": float(batch.success.mean(dtype=np.float64))})
-        for _ in range(t.batches_per_cycle):
+        cycle, updates = self.progress.cycle, t.batches_per_cycle
+        for update in range(updates):
             faults.point("cycle.update")
             with self.timers("sample"):
                 tensor_batch = self.batches.next_batch()
+            if (threads := self.threads.for_update(cycle, update, updates)) != torch.get_num_threads():
+                torch.set_num_threads(threads)
+            start = time.perf_counter()
             with self.timers("learner"):
                 self.accumulator.add(self.learner.update(tensor_batch))
+            self.threads.timed(cycle, update, updates, time.perf_counter() - start)
         with self.timers("learner"):
             self.learner.end_cycle()
         losses = {k: self.accumulator.mean(k) for k in ("loss/critic", "loss/actor") if k in self.accumulator.counts}
@@ -240,6 +247,7 @@ class Trainer:
         # Where the epoch's time went; the checkpoint and log time of an epoch shows in the next row.
         row.update({f"time/{k}_s": round(v, 3) for k, v in sorted(self.timers.pop().items())})
         row["mem/peak_rss_mb"] = peak_rss_mb()  # this process's, so far (what the machine must hold)
+        row["time/threads"] = self.threads.choice  # the learner's threads after the epoch's probes
         self.progress.rows.append(row)
         # Ties go to the later epoch: equally good on the test episodes, and trained longer.
         best = test_success >= self.progress.best_success

@@ -1,0 +1,61 @@
+"""The learner's thread count: chosen each epoch by timing (unset ``threads``), or fixed."""
+
+import pytest
+
+from herkit.lab.bitwise import compare
+from herkit.runtime.threads import ThreadChooser
+from tests.conftest import column, rows, run_herkit
+
+
+def epoch(chooser, seconds, cycles=4, updates=40):
+    """One epoch: the count of each update, per cycle, the updates taking ``seconds[count]`` each
+    (a dict, or a function of the update's index and count)."""
+    used = []
+    for cycle in range(cycles):
+        counts = []
+        for update in range(updates):
+            threads = chooser.for_update(cycle, update, updates)
+            taken = seconds(update, threads) if callable(seconds) else seconds[threads]
+            chooser.timed(cycle, update, updates, taken)
+            counts.append(threads)
+        used.append(counts)
+    return used
+
+
+def test_each_epoch_times_five_updates_with_each_count_and_keeps_the_faster():
+    chooser = ThreadChooser(None, 2)
+    # a shared machine: one thread is faster, so the rest of the epoch runs on one
+    shared = epoch(chooser, {2: 0.05, 1: 0.03})
+    assert shared[0] == [2] * 40 and shared[1] == [2] * 5 + [1] * 35 and shared[2:] == [[1] * 40] * 2
+    assert chooser.choice == 1
+    # the machine goes quiet: the next epoch probes again and goes back to both cores
+    quiet = epoch(chooser, {2: 0.02, 1: 0.03})
+    assert quiet[0] == [1] * 40 and quiet[1] == [2] * 5 + [1] * 5 + [2] * 30 and chooser.choice == 2
+    assert epoch(chooser, {2: 0.03, 1: 0.03})[-1] == [2] * 40  # a tie keeps the cores
+    # one interrupted update does not decide: the median of each five does
+    spike = epoch(ThreadChooser(None, 2), lambda update, n: 1.0 if update == 0 else {2: 0.02, 1: 0.03}[n])
+    assert spike[-1] == [2] * 40
+
+
+def test_a_fixed_count_one_core_or_few_updates_never_probe():
+    assert epoch(ThreadChooser(1, 2), {1: 0.05, 2: 0.01}) == [[1] * 40] * 4
+    assert epoch(ThreadChooser(2, 2), {1: 0.01, 2: 0.05}) == [[2] * 40] * 4
+    assert epoch(ThreadChooser(None, 1), {1: 0.05}) == [[1] * 40] * 4
+    # 10 updates a cycle: a probe of 5 + 5 would leave none at the chosen count
+    assert epoch(ThreadChooser(None, 2), {2: 0.05, 1: 0.01}, updates=10) == [[2] * 10] * 4
+
+
+@pytest.mark.integration
+def test_the_thread_count_changes_no_number(tmp_path):
+    """What the adaptive count relies on: on this machine torch's kernels give the same numbers with 1
+    and 2 threads, at the recipe's layer sizes; the run that chose its count per epoch equals both."""
+    args = ("--env", "FetchReach-v4", "--epochs", "2", "--cycles", "3", "--batches-per-cycle", "12",
+            "--test-rollouts", "2", "--buffer-size", "5000", "--device", "cpu", "--seed", "5")  # fmt: skip
+    for name, extra in (("one", ("--threads", "1")), ("two", ("--threads", "2")), ("auto", ())):
+        r = run_herkit("train", *args, *extra, "--out", str(tmp_path / name))
+        assert r.returncode == 0, r.stderr
+    assert compare(tmp_path / "one", tmp_path / "two") == []
+    assert compare(tmp_path / "one", tmp_path / "auto") == []
+    assert column(tmp_path / "one", "time/threads") == [1.0, 1.0]
+    assert set(column(tmp_path / "auto", "time/threads")) <= {1.0, 2.0}
+    assert "time/threads" in rows(tmp_path / "auto", timing=True)[0]
