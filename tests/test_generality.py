@@ -1,0 +1,85 @@
+"""The generality benchmark (herkit.lab.generality) and the experiment specs."""
+
+import json
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from herkit.lab import generality, sweep
+from herkit.lab.generality import SpecError, load_spec, median_or_never, summarise_run
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def curve(*points):
+    return [{"env_steps": s, "wall_s": w, "success": x} for s, w, x in points]
+
+
+def test_a_run_reaches_a_level_at_its_first_test_point_at_or_above_it():
+    run = summarise_run(curve((1000, 10, 0.2), (2000, 25, 0.5), (3000, 40, 0.95), (4000, 50, 0.85)))
+    assert (run["steps_0.5"], run["wall_0.5"], run["steps_0.9"], run["wall_0.9"]) == (2000, 25, 3000, 40)
+    assert run["final"] == 0.85 and run["last3"] == pytest.approx((0.5 + 0.95 + 0.85) / 3)
+    never = summarise_run(curve((1000, 10, 0.1), (2000, 20, 0.89)))
+    assert never["steps_0.9"] is None and never["wall_0.9"] is None and never["steps_0.5"] == 2000
+
+
+def test_the_median_over_seeds_counts_a_seed_that_never_got_there_as_the_latest():
+    assert median_or_never([5000, None, 10000]) == 10000
+    assert median_or_never([None, 5000, None]) is None  # most seeds never did
+    assert median_or_never([5000, 10000]) == 7500 and median_or_never([5000, None]) is None
+    assert median_or_never([3, 1, 2]) == 2
+
+
+def test_a_spec_that_cannot_run_is_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[envs.a]\nid = "PointGoal-v0"\nsteps = 10\n[learners.x]\nkind = "sb4"\n')
+    with pytest.raises(SpecError, match="learners.x.kind must be herkit, sb3-td3, sb3-tqc; got 'sb4'"):
+        load_spec(bad)
+    bad.write_text('[envs.a]\nid = "PointGoal-v0"\n[learners.x]\nkind = "herkit"\n')
+    with pytest.raises(SpecError, match="envs.a needs id and steps"):
+        load_spec(bad)
+    with pytest.raises(SpecError, match="cannot read"):
+        load_spec(tmp_path / "missing.toml")
+    assert generality.main([str(bad), "-o", str(tmp_path / "out")]) == 2
+
+
+def test_every_experiment_spec_in_the_repository_loads():
+    specs = sorted((ROOT / "experiments").glob("*.toml"))
+    sweeps = [p for p in specs if "sweep" in tomllib.loads(p.read_text())]
+    assert len(sweeps) >= 10
+    for path in sweeps:
+        assert sweep.load(path, log=lambda _: None).runs, path
+    loaded = load_spec(ROOT / "experiments" / "generality.toml")
+    assert set(loaded["envs"]) >= {"PointMass", "BitFlip"} and loaded["seeds"] == [1, 2, 3]
+
+
+@pytest.mark.integration
+def test_a_small_benchmark_runs_herkit_and_sb3_writes_their_curves_and_skips_them_the_second_time(
+    tmp_path, monkeypatch
+):
+    spec = tmp_path / "spec.toml"
+    spec.write_text(
+        "[benchmark]\nseeds = [1]\neval_every = 100\ntest_episodes = 2\n"
+        '[envs.Point]\nid = "tests.goal_envs:PointGoal-v0"\nsteps = 200\n'
+        '[learners.hk]\nkind = "herkit"\nworkers = 1\ncycles = 2\nbatches_per_cycle = 2\nhidden_size = 16\n'
+        '[learners.sb3]\nkind = "sb3-td3"\ngradient_steps = 2\nbatch_size = 32\npolicy_kwargs = {net_arch = [16]}\n'
+    )
+    monkeypatch.chdir(ROOT)  # tests.goal_envs imports from the repository root, as for herkit train
+    out = tmp_path / "out"
+    assert generality.main([str(spec), "-o", str(out)]) == 0
+    herkit_curve = generality.read_curve(out / "runs/Point/hk/s1/curve.csv")
+    # 2 cycles x 2 episodes x 20 steps an epoch; the run stops at the first epoch at or past 200 steps
+    assert [r["env_steps"] for r in herkit_curve] == [80, 160, 240]
+    assert all(0.0 <= r["success"] <= 1.0 for r in herkit_curve)
+    assert (out / "runs/Point/hk/s1/policy.pt").exists() and (out / "runs/Point/hk/s1/config.json").exists()
+    config = json.loads((out / "runs/Point/hk/s1/config.json").read_text())["config"]
+    assert config["train"]["workers"] == 1 and config["agent"]["target_update"] == "actor_step"
+    sb3_curve = generality.read_curve(out / "runs/Point/sb3/s1/curve.csv")
+    assert [r["env_steps"] for r in sb3_curve] == [100, 200]
+    table = json.loads((out / "generality.json").read_text())
+    assert set(table) == {"Point/hk", "Point/sb3"} and table["Point/hk"]["runs"]["1"]["steps"] == 240
+    assert "| Point | hk | 1 |" in (out / "generality.txt").read_text() and (out / "generality.png").exists()
+    before = (out / "runs/Point/hk/s1/curve.csv").stat().st_mtime_ns
+    assert generality.main([str(spec), "-o", str(out)]) == 0  # finished runs are skipped
+    assert (out / "runs/Point/hk/s1/curve.csv").stat().st_mtime_ns == before
