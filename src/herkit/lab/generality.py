@@ -129,7 +129,7 @@ def run_sb3(kind: str, env: dict[str, Any], settings: dict[str, Any], seed: int,
     kwargs = dict(env.get("kwargs", {}))
     venv = VecNormalize(DummyVecEnv([lambda: gym.make(env_id, **kwargs)]), norm_obs=True, norm_reward=False)
     horizon = venv.envs[0].spec.max_episode_steps
-    n_actions = venv.action_space.shape[0]
+    n_actions = int(np.prod(venv.action_space.shape or (1,)))
     common = dict(
         learning_rate=1e-3,
         buffer_size=1_000_000,
@@ -147,6 +147,7 @@ def run_sb3(kind: str, env: dict[str, Any], settings: dict[str, Any], seed: int,
         device="cpu",
     )
     common.update(settings)
+    model: Any
     if kind == "sb3-td3":
         noise = NormalActionNoise(np.zeros(n_actions), 0.2 * np.ones(n_actions))
         model = TD3("MultiInputPolicy", venv, action_noise=noise, **common)
