@@ -91,7 +91,8 @@ gym.register("WrongKeys-v0", entry_point=WrongKeysEnv, max_episode_steps=20)
 
 class BitFlipEnv(gym.Env):
     """Bit flipping (the HER paper's first task) with a continuous action: each step flips the bit whose
-    action component is largest; reward -1 until the bits equal the goal's, all of them."""
+    action component is largest, if that component is above 0 (else nothing, so that a policy can stay
+    where the goal is); reward -1 until the bits equal the goal's, all of them."""
 
     def __init__(self, bits: int = 8):
         box = spaces.Box(0.0, 1.0, (bits,), np.float64)
@@ -114,7 +115,8 @@ class BitFlipEnv(gym.Env):
 
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
         bit = int(np.argmax(action))
-        self.state[bit] = 1.0 - self.state[bit]
+        if action[bit] > 0:
+            self.state[bit] = 1.0 - self.state[bit]
         reward = float(self.compute_reward(self.state, self.goal, None))
         return self._obs(), reward, False, False, {"is_success": float(reward == 0.0)}
 

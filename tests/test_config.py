@@ -118,6 +118,7 @@ def test_goal_envs_beyond_fetch_get_one_worker_and_targets_moved_5_percent_at_ea
     other = resolve(make_config({"env_id": env_id}), 50)
     assert (other.train.workers, other.agent.target_update, other.agent.polyak) == (1, "actor_step", 0.95)
     assert other.train.cycles == 50
+    assert resolve(make_config({"env_id": env_id, "processes": 2}), 50).train.workers == 2  # one per process
     for fetch, workers in (("FetchPush-v4", 4), ("gymnasium_robotics:FetchPickAndPlace-v4", 4), ("FetchReach-v4", 1)):
         paper = resolve(make_config({"env_id": fetch}), 50)
         assert (paper.train.workers, paper.agent.target_update, paper.agent.polyak) == (workers, "cycle", 0.95)

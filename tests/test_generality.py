@@ -42,6 +42,20 @@ def test_a_spec_that_cannot_run_is_one_line(tmp_path):
     with pytest.raises(SpecError, match="cannot read"):
         load_spec(tmp_path / "missing.toml")
     assert generality.main([str(bad), "-o", str(tmp_path / "out")]) == 2
+    bad.write_text('[envs.a]\nid = "PointGoal-v0"\nsteps = 10\n[learners.x]\nkind = "herkit"\nseed = 4\ncycles = 2\n')
+    with pytest.raises(SpecError, match="learners.x sets cycles, seed, which the benchmark sets"):
+        load_spec(bad)
+
+
+def test_herkit_is_tested_every_eval_every_env_steps_or_the_spec_is_refused():
+    spec = {"eval_every": 2000, "test_episodes": 20}
+    point = {"id": "tests.goal_envs:PointMass-v0", "steps": 10000}
+    assert generality.herkit_schedule(point, {"workers": 1}, spec) == {"cycles": 20, "test_rollouts": 20}
+    assert generality.herkit_schedule(point, {"workers": 4}, spec) == {"cycles": 5, "test_rollouts": 5}
+    with pytest.raises(SpecError, match="eval_every 2000 must be a multiple of a cycle's 600 env steps"):
+        generality.herkit_schedule(point, {"workers": 6}, spec)
+    flip = {"id": "tests.goal_envs:BitFlip-v0", "steps": 10240, "eval_every": 2048}
+    assert generality.herkit_schedule(flip, {}, spec) == {"cycles": 64, "test_rollouts": 20}  # 1 worker off Fetch
 
 
 def test_every_experiment_spec_in_the_repository_loads():
@@ -60,23 +74,24 @@ def test_a_small_benchmark_runs_herkit_and_sb3_writes_their_curves_and_skips_the
 ):
     spec = tmp_path / "spec.toml"
     spec.write_text(
-        "[benchmark]\nseeds = [1]\neval_every = 100\ntest_episodes = 2\n"
-        '[envs.Point]\nid = "tests.goal_envs:PointGoal-v0"\nsteps = 200\n'
-        '[learners.hk]\nkind = "herkit"\nworkers = 1\ncycles = 2\nbatches_per_cycle = 2\nhidden_size = 16\n'
+        "[benchmark]\nseeds = [1]\neval_every = 80\ntest_episodes = 2\n"
+        '[envs.Point]\nid = "tests.goal_envs:PointGoal-v0"\nsteps = 240\n'
+        '[learners.hk]\nkind = "herkit"\nworkers = 1\nbatches_per_cycle = 2\nhidden_size = 16\n'
         '[learners.sb3]\nkind = "sb3-td3"\ngradient_steps = 2\nbatch_size = 32\npolicy_kwargs = {net_arch = [16]}\n'
     )
     monkeypatch.chdir(ROOT)  # tests.goal_envs imports from the repository root, as for herkit train
     out = tmp_path / "out"
     assert generality.main([str(spec), "-o", str(out)]) == 0
     herkit_curve = generality.read_curve(out / "runs/Point/hk/s1/curve.csv")
-    # 2 cycles x 2 episodes x 20 steps an epoch; the run stops at the first epoch at or past 200 steps
+    # tested as SB3 is: an epoch of eval_every = 80 env steps (2 cycles of 2 episodes of 20 steps), 2 episodes
     assert [r["env_steps"] for r in herkit_curve] == [80, 160, 240]
-    assert all(0.0 <= r["success"] <= 1.0 for r in herkit_curve)
+    assert all(r["success"] in (0.0, 0.5, 1.0) for r in herkit_curve)
     assert (out / "runs/Point/hk/s1/policy.pt").exists() and (out / "runs/Point/hk/s1/config.json").exists()
     config = json.loads((out / "runs/Point/hk/s1/config.json").read_text())["config"]
+    assert (config["train"]["cycles"], config["train"]["test_rollouts"]) == (2, 2)
     assert config["train"]["workers"] == 1 and config["agent"]["target_update"] == "actor_step"
     sb3_curve = generality.read_curve(out / "runs/Point/sb3/s1/curve.csv")
-    assert [r["env_steps"] for r in sb3_curve] == [100, 200]
+    assert [r["env_steps"] for r in sb3_curve] == [80, 160, 240]
     table = json.loads((out / "generality.json").read_text())
     assert set(table) == {"Point/hk", "Point/sb3"} and table["Point/hk"]["runs"]["1"]["steps"] == 240
     assert "| Point | hk | 1 |" in (out / "generality.txt").read_text() and (out / "generality.png").exists()

@@ -51,11 +51,12 @@ def test_the_thread_count_changes_no_number(tmp_path):
     and 2 threads, at the recipe's layer sizes; the run that chose its count per epoch equals both."""
     args = ("--env", "FetchReach-v4", "--epochs", "2", "--cycles", "3", "--batches-per-cycle", "12",
             "--test-rollouts", "2", "--buffer-size", "5000", "--device", "cpu", "--seed", "5")  # fmt: skip
-    for name, extra in (("one", ("--threads", "1")), ("two", ("--threads", "2")), ("auto", ())):
-        r = run_herkit("train", *args, *extra, "--out", str(tmp_path / name))
-        assert r.returncode == 0, r.stderr
-    assert compare(tmp_path / "one", tmp_path / "two") == []
-    assert compare(tmp_path / "one", tmp_path / "auto") == []
-    assert column(tmp_path / "one", "time/threads") == [1.0, 1.0]
-    assert set(column(tmp_path / "auto", "time/threads")) <= {1.0, 2.0}
-    assert "time/threads" in rows(tmp_path / "auto", timing=True)[0]
+    for algo in ("td3", "tqc"):
+        for name, extra in (("one", ("--threads", "1")), ("two", ("--threads", "2")), ("auto", ())):
+            r = run_herkit("train", *args, "--algo", algo, *extra, "--out", str(tmp_path / f"{algo}-{name}"))
+            assert r.returncode == 0, r.stderr
+        assert compare(tmp_path / f"{algo}-one", tmp_path / f"{algo}-two") == [], algo
+        assert compare(tmp_path / f"{algo}-one", tmp_path / f"{algo}-auto") == [], algo
+    assert column(tmp_path / "td3-one", "time/threads") == [1.0, 1.0]
+    assert set(column(tmp_path / "td3-auto", "time/threads")) <= {1.0, 2.0}
+    assert "time/threads" in rows(tmp_path / "td3-auto", timing=True)[0]

@@ -179,7 +179,9 @@ class _QuantileHuber(torch.autograd.Function):
             clipped = delta.clamp(-kappa, kappa)
             weight = delta.sign().mul_(tau_centred).add_(0.5)
             huber = delta.sub_(clipped, alpha=0.5).mul_(clipped)  # in place: delta is not needed again
-            loss += torch.dot(weight.reshape(-1), huber.reshape(-1))
+            # summed per row first: a reduction of the whole chunk splits over threads, and its
+            # float rounding would then depend on the thread count (herkit.runtime.threads)
+            loss += huber.mul_(weight).sum(dim=(-2, -1)).sum()
             grad_quantiles[:, rows] = weight.mul_(clipped).sum(dim=-1)
         ctx.save_for_backward(grad_quantiles.div_(-count))
         return loss / count

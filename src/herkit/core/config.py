@@ -271,7 +271,7 @@ class TrainConfig:
         None,
         "the paper's MPI workers: N x episodes per cycle, N x test episodes, batch N x batch_size",
         auto="4 on the paper's Fetch tasks as the paper (one worker does not learn FetchPush in 20 epochs); 1 on "
-        "FetchReach, as Baselines, and on every other env (4x the updates per env step)",
+        "FetchReach, as Baselines, and on every other env (4x the updates per env step; one per process)",
         range=POSITIVE,
         baselines="num_cpu",
     )
@@ -597,7 +597,9 @@ def resolve(config: Config, horizon: int) -> Config:
         **{name: pick(getattr(a, name), algo.defaults[name].value) for name in registry.PER_ALGO},
     )
     train = dataclasses.replace(
-        t, cycles=pick(t.cycles, 10 if reach else 50), workers=pick(t.workers, 4 if fetch and not reach else 1)
+        t,
+        cycles=pick(t.cycles, 10 if reach else 50),
+        workers=pick(t.workers, 4 if fetch and not reach else t.processes),
     )
     resolved = dataclasses.replace(config, agent=agent, train=train)
     assert resolved.resolved, "a field marked auto has no rule in resolve()"

@@ -9,14 +9,17 @@ success, per run and as the median over seeds), JSON and a figure.
     python benchmarks/generality.py SPEC -o DIR --envs PointMass --learners herkit sb3-td3 --seeds 1
     python benchmarks/generality.py SPEC -o DIR --no-train          # table and figure of what is there
 
+Both are tested alike: every ``eval_every`` env steps (a spec's env may set its own) on
+``test_episodes`` deterministic episodes; for herkit that is an epoch of that many env steps (its
+``cycles``, which set only when tests happen) and ``test_episodes / workers`` test episodes per worker.
+
 Learners (a spec's ``kind``): ``herkit`` (``herkit.train`` with the spec's settings over herkit's
-defaults; its test success is the epoch's, on 10 test episodes per worker), ``sb3-td3`` (Stable
+defaults, test success the epoch's), ``sb3-td3`` (Stable
 Baselines3 TD3 + HerReplayBuffer) and ``sb3-tqc`` (sb3-contrib TQC + HerReplayBuffer). SB3 runs as a
 user of Baselines' recipe would set it up: 'future' relabelling with k = 4, 40 gradient steps after
 every 2 episodes, batch 256, three layers of 256, learning rate 1e-3, tau 0.05, Gaussian action noise
 0.2 (TD3), observations normalised (VecNormalize), and herkit's discount 1 - 1/T so that both learn
-the same return. SB3 is tested every ``eval_every`` env steps on ``test_episodes`` deterministic
-episodes; its wall time leaves that testing out (herkit's includes its own).
+the same return. SB3's wall time leaves its testing out (herkit's includes its own).
 """
 
 from __future__ import annotations
@@ -35,6 +38,9 @@ from typing import Any
 
 THRESHOLDS = (0.5, 0.9)
 KINDS = ("herkit", "sb3-td3", "sb3-tqc")
+# Set by the benchmark for every learner: one thread, the seed, the budget, and for herkit an epoch of
+# eval_every env steps tested on test_episodes episodes, so that herkit and SB3 are tested alike.
+RESERVED = {"threads", "seed", "epochs", "cycles", "test_rollouts", "run_dir", "out", "total_timesteps"}
 
 
 class SpecError(ValueError):
@@ -59,6 +65,9 @@ def load_spec(path: Path) -> dict[str, Any]:
         if "id" not in env or "steps" not in env:
             raise SpecError(f"{path}: envs.{name} needs id and steps")
     for name, learner in learners.items():
+        reserved = set(learner) & RESERVED
+        if reserved:
+            raise SpecError(f"{path}: learners.{name} sets {', '.join(sorted(reserved))}, which the benchmark sets")
         if learner.get("kind") not in KINDS:
             raise SpecError(f"{path}: learners.{name}.kind must be {', '.join(KINDS)}; got {learner.get('kind')!r}")
     return {
@@ -75,12 +84,42 @@ def run_dir(out: Path, env: str, learner: str, seed: int) -> Path:
 
 
 # ------------------------------------------------------------------------------------------- one run
-def run_herkit(env: dict[str, Any], settings: dict[str, Any], seed: int, where: Path) -> list[dict[str, float]]:
+def herkit_schedule(env: dict[str, Any], settings: dict[str, Any], spec: dict[str, Any]) -> dict[str, int]:
+    """herkit's cycles per epoch and test episodes per worker that test it as SB3 is tested: an epoch of
+    ``eval_every`` env steps (cycles only set when tests happen; the targets' cycle schedule counts
+    cycles, not epochs) and ``test_episodes`` test episodes."""
+    import gymnasium as gym
+
+    from herkit.core.config import make_config, resolve
+    from herkit.core.envs import register_envs
+
+    register_envs()
+    if ":" in env["id"]:
+        __import__(env["id"].split(":")[0])
+    made = gym.make(env["id"].split(":")[-1], **env.get("kwargs", {}))
+    horizon = int(made.spec.max_episode_steps)  # type: ignore[union-attr]
+    made.close()
+    overrides = {k: v for k, v in settings.items() if k != "kind"}
+    config = resolve(make_config({**overrides, "env_id": env["id"]}), horizon)
+    per_cycle = config.train.workers * config.train.rollouts_per_worker * horizon
+    every = int(env.get("eval_every", spec["eval_every"]))
+    if every % per_cycle or spec["test_episodes"] % config.train.workers:
+        raise SpecError(
+            f"eval_every {every} must be a multiple of a cycle's {per_cycle} env steps and test_episodes "
+            f"{spec['test_episodes']} of the {config.train.workers} workers"
+        )
+    return {"cycles": every // per_cycle, "test_rollouts": spec["test_episodes"] // config.train.workers}
+
+
+def run_herkit(
+    env: dict[str, Any], settings: dict[str, Any], seed: int, where: Path, spec: dict[str, Any]
+) -> list[dict[str, float]]:
     import shutil
 
     import herkit
 
     budget = int(env["steps"])
+    schedule = herkit_schedule(env, settings, spec)
     work = where / "run"
     shutil.rmtree(work, ignore_errors=True)
 
@@ -96,6 +135,7 @@ def run_herkit(env: dict[str, Any], settings: dict[str, Any], seed: int, where: 
         verbose=False,
         callback=enough,
         **({"env_kwargs": env["kwargs"]} if env.get("kwargs") else {}),
+        **schedule,
         **settings,
     )
     for name in ("config.json", "progress.csv"):
@@ -107,6 +147,7 @@ def run_herkit(env: dict[str, Any], settings: dict[str, Any], seed: int, where: 
     return [
         {"env_steps": float(r["env_steps"]), "wall_s": float(r["wall_s"]), "success": float(r["test/success_rate"])}
         for r in run.rows
+        if float(r["env_steps"]) <= budget or r is run.rows[0]
     ]
 
 
@@ -156,6 +197,7 @@ def run_sb3(kind: str, env: dict[str, Any], settings: dict[str, Any], seed: int,
 
         model = TQC("MultiInputPolicy", venv, **common)
     test_env = gym.make(env_id, **kwargs)
+    every = int(env.get("eval_every", spec["eval_every"]))
     curve: list[dict[str, float]] = []
     clock = {"start": time.perf_counter(), "testing": 0.0}
 
@@ -176,7 +218,7 @@ def run_sb3(kind: str, env: dict[str, Any], settings: dict[str, Any], seed: int,
 
     class Every(BaseCallback):
         def _on_step(self) -> bool:
-            if self.num_timesteps % spec["eval_every"] == 0:
+            if self.num_timesteps % every == 0:
                 success = test()
                 wall = time.perf_counter() - clock["start"] - clock["testing"]
                 curve.append({"env_steps": float(self.num_timesteps), "wall_s": round(wall, 3), "success": success})
@@ -194,7 +236,7 @@ def run_one(spec: dict[str, Any], env_name: str, learner_name: str, seed: int, o
     settings = {k: v for k, v in learner.items() if k not in ("kind", "title")}
     started = time.perf_counter()
     if learner["kind"] == "herkit":
-        curve = run_herkit(env, settings, seed, where)
+        curve = run_herkit(env, settings, seed, where, spec)
     else:
         curve = run_sb3(learner["kind"], env, settings, seed, spec)
     write_curve(where / "curve.csv", curve)
