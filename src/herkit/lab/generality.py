@@ -84,7 +84,7 @@ def run_dir(out: Path, env: str, learner: str, seed: int) -> Path:
 
 
 # ------------------------------------------------------------------------------------------- one run
-def herkit_schedule(env: dict[str, Any], settings: dict[str, Any], spec: dict[str, Any]) -> dict[str, int]:
+def herkit_schedule(env: dict[str, Any], settings: dict[str, Any], spec: dict[str, Any]) -> dict[str, Any]:
     """herkit's cycles per epoch and test episodes per worker that test it as SB3 is tested: an epoch of
     ``eval_every`` env steps (cycles only set when tests happen; the targets' cycle schedule counts
     cycles, not epochs) and ``test_episodes`` test episodes."""
@@ -97,7 +97,7 @@ def herkit_schedule(env: dict[str, Any], settings: dict[str, Any], spec: dict[st
     if ":" in env["id"]:
         __import__(env["id"].split(":")[0])
     made = gym.make(env["id"].split(":")[-1], **env.get("kwargs", {}))
-    horizon = int(made.spec.max_episode_steps)  # type: ignore[union-attr]
+    horizon = int(made.spec.max_episode_steps or 0)  # type: ignore[union-attr]
     made.close()
     overrides = {k: v for k, v in settings.items() if k != "kind"}
     config = resolve(make_config({**overrides, "env_id": env["id"]}), horizon)
