@@ -10,9 +10,10 @@ Q-filter, exact resume.
 
 Where herkit differs from SB3's SAC and sb3-contrib's TQC, on purpose:
 
-- targets move by herkit's recipe (Polyak 0.95 once per cycle; ``--target-update actor_step`` for
-  SB3's every step, with 0.995); like SB3, the targets are not clipped by default (the soft value
-  adds an entropy bonus of either sign to the return), ``--clip-return`` clips them (TQC's atoms too);
+- targets move by herkit's recipe (on the Fetch tasks Polyak 0.95 once per cycle, ``--target-update
+  actor_step`` for SB3's every step with 0.995; on other goal envs every actor step at 0.95); like
+  SB3, the targets are not clipped by default (the soft value adds an entropy bonus of either sign to
+  the return), ``--clip-return`` clips them (TQC's atoms too);
 - the recipe's sizes and rates for every learner: 3 x 256 nets, Adam at 1e-3 for the actor, the
   critics and the temperature (``actor_lr``), batch 256 per worker, 40 updates per 2 episodes per
   worker, no uniform-random warm-up (SB3's SAC: 2 x 256, 3e-4 for everything, one update per env step

@@ -212,8 +212,8 @@ class AgentConfig:
         "actor step, as the TD3 paper and SB3)",
         choices=TARGET_UPDATES,
         auto="cycle on the paper's Fetch tasks (the paper's recipe); actor_step on every other env, with polyak "
-        "0.95 as SB3's tau = 0.05 (on goal envs beyond Fetch it reached 0.9 in several times fewer env steps: "
-        "docs/results.md, 'Goal envs at herkit's defaults')",
+        "0.95 as SB3's tau = 0.05 (with one worker it solved a point-mass goal env in 2k env steps, seeds 1-3, "
+        "where the Fetch recipe never passed 0.25 in 10k: docs/results.md, 'Goal envs at herkit's defaults')",
     )
     precision: str = _f(
         "fp32",

@@ -7,7 +7,8 @@ FetchPush epoch took 56 s with 2 threads beside one busy process against 29 s wi
 each epoch's second cycle the learner times a few updates with all the process's cores and as many
 with one thread, and uses the faster for the rest of the epoch (the median time per update of each,
 so one update the machine interrupted does not decide). The probe costs a few updates of the
-slower count per epoch (5 of the paper's 2,000).
+slower count per epoch (5 of the paper's 2,000). An epoch of fewer than 11 updates a cycle or fewer than
+2 cycles, or one resumed after its second cycle, keeps the last choice; a CUDA learner keeps its count.
 
 torch's CPU kernels give the same numbers at any thread count on the machines herkit is tested on
 (``tests/test_threads.py`` checks it on the machine it runs on), so the choice changes the run's

@@ -3,7 +3,7 @@
 Per cycle (Baselines' HER): every env runs one exploring episode, the episodes
 go to the buffer, the normalisers are updated from HER-sampled transitions of
 those new episodes, then ``batches_per_cycle`` learner updates at batch
-``workers x batch_size``, then (by default) one Polyak target update. Per
+``workers x batch_size``, then (on the Fetch tasks, by default) one Polyak target update. Per
 epoch: ``workers x test_rollouts`` deterministic test episodes, one CSV row,
 checkpoints.
 
@@ -95,7 +95,9 @@ class Trainer:
         self.local_workers = t.workers // world.size
         self.cores = max(1, available_cores() // world.local_size)  # this rank's share of the machine
         set_threads(t.threads, self.cores, t.overlap_rollouts)
-        self.threads = ThreadChooser(t.threads, torch.get_num_threads())
+        # on a GPU the updates are timed as their launches: the count stays as set
+        fixed = t.threads if self.device.type == "cpu" else torch.get_num_threads()
+        self.threads = ThreadChooser(fixed, torch.get_num_threads())
         self.rngs = rng_streams(t.seed, world.rank)
 
         self.demo_set, demo_buffer = None, None
