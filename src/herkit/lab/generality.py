@@ -2,8 +2,8 @@
 
 Each (env, learner, seed) of a spec runs in its own process, one at a time, with one torch thread, and
 writes a curve: test success against env steps and wall time. Finished runs are skipped, so running the
-spec again after a stop goes on where it ended. Then a table (env steps and wall time to 0.5 / 0.9, final
-success, per run and as the median over seeds), JSON and a figure.
+spec again after a stop goes on where it ended. Then a table (env steps and wall time to 0.5 / 0.9, the final
+success and the mean of the last 3 test points, per run and as the median over seeds), JSON and a figure.
 
     python benchmarks/generality.py experiments/generality.toml -o docs/benchmarks/generality
     python benchmarks/generality.py SPEC -o DIR --envs PointMass --learners herkit sb3-td3 --seeds 1
@@ -315,17 +315,17 @@ def fmt_wall(value: float | None) -> str:
 
 def render(table: dict[str, Any]) -> str:
     head = (
-        "| env | learner | seeds | steps to 0.5 | to 0.9 | wall to 0.5 (s) | to 0.9 (s) | final "
+        "| env | learner | seeds | steps to 0.5 | to 0.9 | wall to 0.5 (s) | to 0.9 (s) | final | last 3 "
         "| per seed: steps to 0.9, final |"
     )
-    lines = [head, "|" + "---|" * 9]
+    lines = [head, "|" + "---|" * 10]
     for entry in table.values():
         m, runs = entry["median"], entry["runs"]
         seeds = ", ".join(f"s{s} {fmt_steps(r['steps_0.9'])} {r['final']:.2f}" for s, r in runs.items())
         lines.append(
             f"| {entry['env']} | {entry['learner']} | {len(runs)} | {fmt_steps(m['steps_0.5'])} | "
             f"{fmt_steps(m['steps_0.9'])} | {fmt_wall(m['wall_0.5'])} | {fmt_wall(m['wall_0.9'])} | "
-            f"{m['final']:.2f} | {seeds} |"
+            f"{m['final']:.2f} | {m['last3']:.2f} | {seeds} |"
         )
     return "\n".join(lines)
 
