@@ -1,6 +1,6 @@
 """The generality benchmark (issue 35): goal envs beyond Fetch, herkit against SB3 at one env-step budget.
 
-    python benchmarks/generality.py experiments/generality.toml -o docs/benchmarks/generality
+    python benchmarks/generality.py experiments/generality.toml -o docs/results/generality
 
 See herkit.lab.generality for what it runs and every option (``--help``).
 """

@@ -5,7 +5,7 @@ writes a curve: test success against env steps and wall time. Finished runs are 
 spec again after a stop goes on where it ended. Then a table (env steps and wall time to 0.5 / 0.9, the final
 success and the mean of the last 3 test points, per run and as the median over seeds), JSON and a figure.
 
-    python benchmarks/generality.py experiments/generality.toml -o docs/benchmarks/generality
+    python benchmarks/generality.py experiments/generality.toml -o docs/results/generality
     python benchmarks/generality.py SPEC -o DIR --envs PointMass --learners herkit sb3-td3 --seeds 1
     python benchmarks/generality.py SPEC -o DIR --no-train          # table and figure of what is there
 
