@@ -14,8 +14,15 @@ pytestmark = pytest.mark.learning
 EPOCHS = {"td3": 5, "ddpg": 5, "sac": 10, "tqc": 10}
 
 
-@pytest.mark.parametrize("algo", ["td3", "ddpg", "sac", "tqc"])
+@pytest.mark.parametrize("algo", ["td3", "ddpg"])
 def test_fetch_reach_learns_within_a_few_epochs(tmp_path, algo):
+    reach_learns(tmp_path, algo)
+
+
+def reach_learns(tmp_path, algo):
+    """FetchReach to 0.9 within EPOCHS[algo], and the final policy at 0.9 on 50 fresh episodes
+    (tests/test_learning_soft.py runs it for SAC and TQC: a file of their own, so that the suite's two
+    workers each take a share of this tier)."""
     run = tmp_path / algo
     r = run_herkit(
         "train",

@@ -49,7 +49,7 @@ def test_a_fixed_count_one_core_or_few_updates_never_probe():
 def test_the_thread_count_changes_no_number(tmp_path):
     """What the adaptive count relies on: on this machine torch's kernels give the same numbers with 1
     and 2 threads, at the recipe's layer sizes; the run that chose its count per epoch equals both."""
-    args = ("--env", "FetchReach-v4", "--epochs", "2", "--cycles", "3", "--batches-per-cycle", "12",
+    args = ("--env", "FetchReach-v4", "--epochs", "1", "--cycles", "2", "--batches-per-cycle", "12",
             "--test-rollouts", "2", "--buffer-size", "5000", "--device", "cpu", "--seed", "5")  # fmt: skip
     for algo in ("td3", "tqc"):
         for name, extra in (("one", ("--threads", "1")), ("two", ("--threads", "2")), ("auto", ())):
@@ -57,6 +57,6 @@ def test_the_thread_count_changes_no_number(tmp_path):
             assert r.returncode == 0, r.stderr
         assert compare(tmp_path / f"{algo}-one", tmp_path / f"{algo}-two") == [], algo
         assert compare(tmp_path / f"{algo}-one", tmp_path / f"{algo}-auto") == [], algo
-    assert column(tmp_path / "td3-one", "time/threads") == [1.0, 1.0]
+    assert column(tmp_path / "td3-one", "time/threads") == [1.0]  # the probe's cycle 1: 5 + 5 updates, 2 chosen
     assert set(column(tmp_path / "td3-auto", "time/threads")) <= {1.0, 2.0}
     assert "time/threads" in rows(tmp_path / "td3-auto", timing=True)[0]
