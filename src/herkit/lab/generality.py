@@ -83,26 +83,25 @@ def run_dir(out: Path, env: str, learner: str, seed: int) -> Path:
     return out / "runs" / env / learner / f"s{seed}"
 
 
+def eval_every(env: dict[str, Any], spec: dict[str, Any]) -> int:
+    """Env steps between test points: the env's own ``eval_every``, else the benchmark's."""
+    return int(env.get("eval_every", spec["eval_every"]))
+
+
 # ------------------------------------------------------------------------------------------- one run
 def herkit_schedule(env: dict[str, Any], settings: dict[str, Any], spec: dict[str, Any]) -> dict[str, Any]:
     """herkit's cycles per epoch and test episodes per worker that test it as SB3 is tested: an epoch of
     ``eval_every`` env steps (cycles only set when tests happen; the targets' cycle schedule counts
     cycles, not epochs) and ``test_episodes`` test episodes."""
-    import gymnasium as gym
-
     from herkit.core.config import make_config, resolve
-    from herkit.core.envs import register_envs
+    from herkit.core.envs import probe, register_envs
 
     register_envs()
-    if ":" in env["id"]:
-        __import__(env["id"].split(":")[0])
-    made = gym.make(env["id"].split(":")[-1], **env.get("kwargs", {}))
-    horizon = int(made.spec.max_episode_steps or 0)  # type: ignore[union-attr]
-    made.close()
+    horizon = probe(env["id"], env.get("kwargs"))[0].horizon
     overrides = {k: v for k, v in settings.items() if k != "kind"}
     config = resolve(make_config({**overrides, "env_id": env["id"]}), horizon)
     per_cycle = config.train.workers * config.train.rollouts_per_worker * horizon
-    every = int(env.get("eval_every", spec["eval_every"]))
+    every = eval_every(env, spec)
     if every % per_cycle or spec["test_episodes"] % config.train.workers:
         raise SpecError(
             f"eval_every {every} must be a multiple of a cycle's {per_cycle} env steps and test_episodes "
@@ -152,7 +151,6 @@ def run_herkit(
 
 
 def run_sb3(kind: str, env: dict[str, Any], settings: dict[str, Any], seed: int, spec: dict[str, Any]) -> list[dict]:
-    import gymnasium as gym
     import numpy as np
     import torch
     from stable_baselines3 import TD3, HerReplayBuffer
@@ -160,15 +158,13 @@ def run_sb3(kind: str, env: dict[str, Any], settings: dict[str, Any], seed: int,
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
-    from herkit.core.envs import register_envs
+    from herkit.core.envs import make_env, register_envs
+    from herkit.core.spec import success_of
 
     torch.set_num_threads(1)
     register_envs()
-    if ":" in env["id"]:
-        __import__(env["id"].split(":")[0])
-    env_id = env["id"].split(":")[-1]
-    kwargs = dict(env.get("kwargs", {}))
-    venv = VecNormalize(DummyVecEnv([lambda: gym.make(env_id, **kwargs)]), norm_obs=True, norm_reward=False)
+    env_id, kwargs = env["id"], env.get("kwargs")
+    venv = VecNormalize(DummyVecEnv([lambda: make_env(env_id, kwargs)]), norm_obs=True, norm_reward=False)
     horizon = venv.envs[0].spec.max_episode_steps
     n_actions = int(np.prod(venv.action_space.shape or (1,)))
     common = dict(
@@ -196,8 +192,8 @@ def run_sb3(kind: str, env: dict[str, Any], settings: dict[str, Any], seed: int,
         from sb3_contrib import TQC
 
         model = TQC("MultiInputPolicy", venv, **common)
-    test_env = gym.make(env_id, **kwargs)
-    every = int(env.get("eval_every", spec["eval_every"]))
+    test_env = make_env(env_id, kwargs)
+    every = eval_every(env, spec)
     curve: list[dict[str, float]] = []
     clock = {"start": time.perf_counter(), "testing": 0.0}
 
@@ -212,7 +208,7 @@ def run_sb3(kind: str, env: dict[str, Any], settings: dict[str, Any], seed: int,
                 obs, _, terminated, truncated, info = test_env.step(action)
                 if terminated or truncated:
                     break
-            successes.append(float(info.get("is_success", info.get("success", 0.0))))
+            successes.append(success_of(info))
         clock["testing"] += time.perf_counter() - started
         return float(np.mean(successes))
 
@@ -222,7 +218,8 @@ def run_sb3(kind: str, env: dict[str, Any], settings: dict[str, Any], seed: int,
                 success = test()
                 wall = time.perf_counter() - clock["start"] - clock["testing"]
                 curve.append({"env_steps": float(self.num_timesteps), "wall_s": round(wall, 3), "success": success})
-                print(f"{kind} {env_id} s{seed}: {self.num_timesteps} steps {success:.2f} {wall:.0f} s", flush=True)
+                steps = self.num_timesteps
+                print(f"{kind} {env_id} s{seed}: {steps} steps {success:.2f} {wall:.0f} s", flush=True)
             return True
 
     model.learn(total_timesteps=int(env["steps"]), callback=Every())
@@ -276,11 +273,11 @@ def summarise_run(curve: list[dict[str, float]]) -> dict[str, Any]:
 def median_or_never(values: list[float | None]) -> float | None:
     """The median, a seed that never got there counting as later than any that did; None if most never did."""
     ranked = sorted(values, key=lambda v: math.inf if v is None else v)
-    middle = ranked[(len(ranked) - 1) // 2] if len(ranked) % 2 else None
-    if len(ranked) % 2 == 0 and ranked:
-        low, high = ranked[len(ranked) // 2 - 1], ranked[len(ranked) // 2]
-        middle = None if low is None or high is None else (low + high) / 2
-    return middle
+    half = len(ranked) // 2
+    if len(ranked) % 2:
+        return ranked[half]
+    low, high = (ranked[half - 1], ranked[half]) if ranked else (None, None)
+    return None if low is None or high is None else (low + high) / 2
 
 
 def summarise(spec: dict[str, Any], out: Path) -> dict[str, Any]:

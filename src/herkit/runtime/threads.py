@@ -18,6 +18,11 @@ speed, not what it learns; where a CPU's kernels differ, fix ``--threads`` for b
 from __future__ import annotations
 
 import statistics
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+
+import torch
 
 PROBE_CYCLE = 1  # cycle 0 of a run warms caches and allocators up
 PROBE_UPDATES = 5  # updates timed with each count
@@ -40,6 +45,19 @@ class ThreadChooser:
         if not self._probing(cycle, update, updates):
             return self.choice
         return self.most if update < PROBE_UPDATES else 1
+
+    @contextmanager
+    def running(self, cycle: int, update: int, updates: int) -> Iterator[None]:
+        """Around one learner update: its thread count set, and timed if it is one of the probe's."""
+        threads = self.for_update(cycle, update, updates)
+        if threads != torch.get_num_threads():
+            torch.set_num_threads(threads)
+        if not self._probing(cycle, update, updates):
+            yield
+            return
+        start = time.perf_counter()
+        yield
+        self.timed(cycle, update, updates, time.perf_counter() - start)
 
     def timed(self, cycle: int, update: int, updates: int, seconds: float) -> None:
         """An update's seconds; after the probe's last, choose the faster count (ties: more threads)."""

@@ -204,12 +204,8 @@ class Trainer:
             faults.point("cycle.update")
             with self.timers("sample"):
                 tensor_batch = self.batches.next_batch()
-            if (threads := self.threads.for_update(cycle, update, updates)) != torch.get_num_threads():
-                torch.set_num_threads(threads)
-            start = time.perf_counter()
-            with self.timers("learner"):
+            with self.threads.running(cycle, update, updates), self.timers("learner"):
                 self.accumulator.add(self.learner.update(tensor_batch))
-            self.threads.timed(cycle, update, updates, time.perf_counter() - start)
         with self.timers("learner"):
             self.learner.end_cycle()
         losses = {k: self.accumulator.mean(k) for k in ("loss/critic", "loss/actor") if k in self.accumulator.counts}
