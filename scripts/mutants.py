@@ -22,9 +22,9 @@ ROOT = Path(__file__).resolve().parents[1]
 # (what is wrong, file under src/herkit, the right text, the wrong text)
 MUTANTS: list[tuple[str, str, str, str]] = [
     ("critic targets from the online actor", "agents/td3.py",
-     "self.actor_target(batch.next_inputs)", "self.actor(batch.next_inputs)"),
+     "self.actor_target(next_inputs)", "self.actor(next_inputs)"),
     ("critic targets from the online critics", "agents/td3.py",
-     "self.critic_target(batch.next_inputs, next_action)", "self.critic(batch.next_inputs, next_action)"),
+     "self.critic_target(next_inputs, next_action)", "self.critic(next_inputs, next_action)"),
     ("TD3 target from Q1 alone, not the min of the twins", "agents/losses.py",
      "bootstrap = next_q.min(dim=0).values", "bootstrap = next_q[0]"),
     ("target-policy smoothing noise dropped", "agents/td3.py",
@@ -71,8 +71,8 @@ MUTANTS: list[tuple[str, str, str, str]] = [
      "take_random = np.less(rng.random(action.shape[0]), self.random_eps)",
      "take_random = np.zeros(action.shape[0], bool)"),
     ("SAC/TQC targets from the online critics", "agents/sac.py",
-     "next_q = self.critic_target(batch.next_inputs, next_action).float()",
-     "next_q = self.critic(batch.next_inputs, next_action).float()"),
+     "next_q = self.critic_target(next_inputs, next_action).float()",
+     "next_q = self.critic(next_inputs, next_action).float()"),
     ("SAC/TQC target without the entropy term", "agents/sac.py",
      "batch.reward, next_value, next_log_prob.float(), alpha,",
      "batch.reward, next_value, next_log_prob.float(), 0.0,"),
@@ -127,6 +127,19 @@ MUTANTS: list[tuple[str, str, str, str]] = [
      'if self.config.target_update == "cycle":', "if False:"),
     ("the algorithm's own per-epoch metrics dropped from the progress row", "runtime/progress.py",
      "row.update({key: acc.mean(key) for key in extra if key in acc.counts or key in DEMO_METRICS})", "pass"),
+    ("n-step returns past the window bootstrapped at gamma^k, not gamma^m", "agents/losses.py",
+     "k = torch.minimum(torch.arange(1, n + 1, device=reward.device)[None, :], steps[:, None])",
+     "k = torch.arange(1, n + 1, device=reward.device)[None, :].expand_as(reward)"),
+    ("an n-step window not cut where a relabelled goal is reached", "data/her.py",
+     "steps = np.minimum(steps, first)", "steps = steps"),
+    ("the k-step returns weighed alike whatever --n-step-lambda says", "data/batches.py",
+     "n_step_weights(her.n_step, her.n_step_mix, her.n_step_lambda)",
+     "n_step_weights(her.n_step, her.n_step_mix, 1.0)"),
+    ("n-step rewards past the episode's end kept (a window padded, not cut)", "data/her.py",
+     "reward = np.where(offset[None, :] < steps[:, None], reward, np.float32(0.0))", "pass"),
+    ("the window's bootstrap states all the one-step transition's next state", "agents/base.py",
+     "return self.inputs.reshape(-1, self.inputs.shape[-1])",
+     "return self.inputs[:, :1].expand_as(self.inputs).reshape(-1, self.inputs.shape[-1])"),
 ]  # fmt: skip
 
 

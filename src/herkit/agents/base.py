@@ -41,6 +41,28 @@ class TensorBatch:
     reward: torch.Tensor
     is_demo: torch.Tensor | None = None  # bool (batch,): rows from the demo buffer
     terminal: torch.Tensor | None = None  # float (batch,): 1 where the env terminated after the transition
+    window: StepWindow | None = None  # n-step sampling only (herkit.data.her.StepWindow, on the device)
+
+
+@dataclass(frozen=True)
+class StepWindow:
+    """The steps after each transition, for multi-step targets (:func:`losses.n_step_target`)."""
+
+    inputs: torch.Tensor  # (batch, n, input_dim): normalised (s_{t + min(k, m)}, goal), k = 1 .. n
+    reward: torch.Tensor  # (batch, n): step t + i's reward for the goal, 0 past the window
+    steps: torch.Tensor  # (batch,) int64: the window's m
+    terminal: torch.Tensor  # (batch,) float: 1 where nothing follows s_{t+m}
+    weights: torch.Tensor  # (n,): the k-step returns' weights
+
+    def flat_inputs(self) -> torch.Tensor:
+        """The bootstrap inputs as one batch of (batch x n) rows."""
+        return self.inputs.reshape(-1, self.inputs.shape[-1])
+
+    def target(self, bootstrap: torch.Tensor, gamma: float, clip_range: tuple[float, float] | None) -> torch.Tensor:
+        """The multi-step target from V' of :meth:`flat_inputs`' rows: (batch x n,) or (batch x n, K)."""
+        batch, n = self.reward.shape
+        values = bootstrap.reshape(batch, n, *bootstrap.shape[1:])
+        return losses.n_step_target(self.reward, values, self.steps, self.terminal, self.weights, gamma, clip_range)
 
 
 GradHook = Callable[[list[nn.Parameter]], None]

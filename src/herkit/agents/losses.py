@@ -53,6 +53,53 @@ def critic_target(
     return y
 
 
+def n_step_weights(n: int, mix: str, lam: float) -> torch.Tensor:
+    """The weights (n,) of the 1..n-step returns in a multi-step target, summing to 1.
+
+    lambda: lambda^(k-1) / sum_j lambda^(j-1) (MHER(lambda), Yang et al. 2021; lambda = 0 is the
+    one-step target, 1 the plain mean); last: all weight on the n-step return (the uncorrected one)."""
+    if mix == "last":
+        weights = torch.zeros(n, dtype=torch.float64)
+        weights[-1] = 1.0
+    elif mix == "lambda":
+        weights = torch.tensor([lam**k for k in range(n)], dtype=torch.float64)
+    else:
+        raise ValueError(f"unknown n_step_mix {mix!r}")
+    return (weights / weights.sum()).float()
+
+
+def n_step_target(
+    reward: torch.Tensor,
+    bootstrap: torch.Tensor,
+    steps: torch.Tensor,
+    terminal: torch.Tensor,
+    weights: torch.Tensor,
+    gamma: float,
+    clip_range: tuple[float, float] | None,
+) -> torch.Tensor:
+    """y = clip(sum_k w_k G_k, lo, hi) with the k-step return, for k' = min(k, m),
+    G_k = sum_{i < k'} gamma^i r_{t+i} + gamma^k' (1 - terminal [k' = m]) V'(s_{t+k'}).
+
+    ``reward`` (batch, n): 0 past the window's m = ``steps`` (batch,) steps; ``bootstrap`` (batch, n) or
+    (batch, n, K) (TQC's atoms): V' at s_{t + min(k, m)} for k = 1 .. n; ``terminal`` (batch,) float:
+    nothing to bootstrap from at s_{t+m}. A k past the window repeats the m-step return with its own
+    weight, as MHER's code does. With n = 1 this is :func:`critic_target` of one critic's value."""
+    n = reward.shape[1]
+    discount = gamma ** torch.arange(n, device=reward.device, dtype=reward.dtype)
+    partial = (reward * discount).cumsum(dim=1)  # k-step sums: zeros past m keep them at the m-step sum
+    k = torch.minimum(torch.arange(1, n + 1, device=reward.device)[None, :], steps[:, None])
+    alive = 1.0 - terminal[:, None] * (k == steps[:, None]).to(reward.dtype)
+    scale = gamma ** k.to(reward.dtype) * alive
+    if bootstrap.dim() == 3:
+        returns = partial.unsqueeze(-1) + scale.unsqueeze(-1) * bootstrap
+        y = (returns * weights.to(returns.dtype)[None, :, None]).sum(dim=1)
+    else:
+        y = ((partial + scale * bootstrap) * weights.to(reward.dtype)[None, :]).sum(dim=1)
+    if clip_range is not None:
+        y = y.clamp(clip_range[0], clip_range[1])
+    return y
+
+
 def critic_loss(q: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Mean squared TD error over critics and batch; q is (n_critics, batch)."""
     return (q - target.unsqueeze(0)).square().mean()

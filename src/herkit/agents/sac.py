@@ -93,16 +93,23 @@ class SoftLearner(LearnerBase):
         """
         cfg = self.config
         alpha = self.alpha
+        window = batch.window
+        next_inputs = batch.next_inputs if window is None else window.flat_inputs()
         with torch.no_grad(), self._autocast():
-            next_action, next_log_prob = self._sample(batch.next_inputs)
-            next_q = self.critic_target(batch.next_inputs, next_action).float()
+            next_action, next_log_prob = self._sample(next_inputs)
+            next_q = self.critic_target(next_inputs, next_action).float()
         if self.quantile:
             next_value = losses.truncated_quantiles(next_q, cfg.drop_quantiles)
         else:
             next_value = next_q.min(dim=0).values
-        target = losses.soft_critic_target(
-            batch.reward, next_value, next_log_prob.float(), alpha, self.gamma, self.clip_range, batch.terminal
-        )
+        if window is None:
+            target = losses.soft_critic_target(
+                batch.reward, next_value, next_log_prob.float(), alpha, self.gamma, self.clip_range, batch.terminal
+            )
+        else:  # the soft value at the bootstrap state; the entropy of the steps between is not added
+            log_prob = next_log_prob.float()
+            soft = next_value - alpha * (log_prob.unsqueeze(-1) if self.quantile else log_prob)
+            target = window.target(soft, self.gamma, self.clip_range)
         with self._autocast():
             q = self.critic(batch.inputs, batch.action).float()
         critic_loss = losses.quantile_huber_loss(q, target) if self.quantile else losses.critic_loss(q, target)

@@ -29,7 +29,8 @@ def target_noise_mask(config: AgentConfig, action_dim: int, device: torch.device
 
 
 class DeterministicLearner(LearnerBase):
-    """DDPG and TD3: critics regress on clip(r + gamma min_i Q'_i(s', smoothed pi'(s'))); every
+    """DDPG and TD3: critics regress on clip(r + gamma min_i Q'_i(s', smoothed pi'(s'))) (with
+    ``her.n_step`` > 1, on the multi-step target bootstrapped by the same min); every
     ``policy_delay`` updates the actor maximises Q1(s, pi(s)) less Baselines' action penalty."""
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
@@ -44,17 +45,22 @@ class DeterministicLearner(LearnerBase):
         """
         cfg = self.config
         assert self.actor_target is not None
+        window = batch.window
+        next_inputs = batch.next_inputs if window is None else window.flat_inputs()
         with torch.no_grad(), self._autocast():
             next_action = losses.smoothed_target_action(
-                self.actor_target(batch.next_inputs),
+                self.actor_target(next_inputs),
                 cfg.target_noise,
                 cfg.target_noise_clip,
                 self.spec.max_action,
                 self.generator,
                 self.noise_mask,
             )
-            next_q = self.critic_target(batch.next_inputs, next_action).float()
-        target = losses.critic_target(batch.reward, next_q, self.gamma, self.clip_range, batch.terminal)
+            next_q = self.critic_target(next_inputs, next_action).float()
+        if window is None:
+            target = losses.critic_target(batch.reward, next_q, self.gamma, self.clip_range, batch.terminal)
+        else:
+            target = window.target(next_q.min(dim=0).values, self.gamma, self.clip_range)
         with self._autocast():
             q = self.critic(batch.inputs, batch.action).float()
         critic_loss = losses.critic_loss(q, target)

@@ -121,6 +121,19 @@ class HerConfig:
         range=POSITIVE,
         baselines="replay_k",
     )
+    n_step: int = _f(
+        1,
+        "multi-step targets: the critic's target sums the rewards of up to n steps of the stored episode, "
+        "for the sampled goal, before it bootstraps (1: Baselines' one-step target; MHER, Yang et al. 2021)",
+        range=POSITIVE,
+    )
+    n_step_mix: str = _f(
+        "lambda",
+        "n_step > 1: lambda (the 1..n-step returns' mean weighted lambda^(k-1), MHER(lambda): the longer "
+        "returns' bias for relabelled goals weighs less) | last (the n-step return alone, uncorrected)",
+        choices=("lambda", "last"),
+    )
+    n_step_lambda: float = _f(0.7, "n_step_mix = lambda: the weight's base (MHER's 0.7; 1: all alike)", range=UNIT)
 
     @property
     def replay_prob(self) -> float:
@@ -648,6 +661,8 @@ def validate(config: Config) -> None:
         allowed = " or ".join(map(str, algo.critics))
         raise ConfigError(f"n_critics must be {allowed} for {a.algo}, got {a.n_critics}")
     noise_dims(a)  # raises on a malformed list
+    if config.her.n_step > 1 and not algo.n_step:
+        raise ConfigError(f"n_step > 1: {a.algo} computes one-step targets only (see herkit.core.registry.Algo.n_step)")
     problem = algo.check(a) if algo.check is not None else None
     if problem:
         raise ConfigError(problem)

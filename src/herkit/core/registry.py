@@ -55,6 +55,7 @@ class Algo:
     rank_equal: tuple[str, ...] = ()  # of ``metrics``, those equal on every rank (not averaged over ranks)
     critics: tuple[int, ...] | None = None  # the n_critics it takes (None: any positive number)
     check: Callable[[Any], str | None] | None = None  # further checks of an AgentConfig: a message or None
+    n_step: bool = False  # its update reads TensorBatch.window: multi-step targets (her.n_step > 1)
 
     def __post_init__(self) -> None:
         missing = [name for name in PER_ALGO if name not in self.defaults]
@@ -118,7 +119,7 @@ register(
             "action_l2": _BASELINES_L2,
             "clip_return": _BASELINES_CLIP,
         },
-        critics=(1, 2),
+        critics=(1, 2), n_step=True,
     )
 )  # fmt: skip
 register(
@@ -132,7 +133,7 @@ register(
             "action_l2": _BASELINES_L2,
             "clip_return": _BASELINES_CLIP,
         },
-        critics=(1, 2),
+        critics=(1, 2), n_step=True,
     )
 )  # fmt: skip
 _SOFT = {"target_noise": Default(0.0, "explores and smooths by its own entropy"),
@@ -144,7 +145,7 @@ register(
         "herkit.agents.sac:SACLearner",
         defaults={"n_critics": Default(2, "SAC: the min of two critics"), **_SOFT},
         actor="gaussian", exploration="sample", metrics=("ent/alpha", "ent/entropy"), rank_equal=("ent/alpha",),
-        critics=(1, 2),
+        critics=(1, 2), n_step=True,
     )
 )  # fmt: skip
 register(
@@ -153,7 +154,7 @@ register(
         "herkit.agents.sac:TQCLearner",
         defaults={"n_critics": Default(2, "TQC: two critics' quantiles pooled"), **_SOFT},
         actor="gaussian", exploration="sample", metrics=("ent/alpha", "ent/entropy"), rank_equal=("ent/alpha",),
-        check=_tqc_quantiles,
+        check=_tqc_quantiles, n_step=True,
     )
 )  # fmt: skip
 

@@ -10,7 +10,8 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
-from herkit.agents.base import TensorBatch
+from herkit.agents.base import StepWindow, TensorBatch
+from herkit.agents.losses import n_step_weights
 from herkit.agents.normalizer import InputNormalizer, Reduce
 from herkit.core.config import HerConfig
 from herkit.core.errors import TrainingError
@@ -46,6 +47,7 @@ class BatchSampler:
         self.demo_buffer, self.demo_rows = demo_buffer, demo_rows if demo_buffer is not None else 0
         self.demo_prob = her.replay_prob if demo_her else 0.0
         self.reduce = reduce
+        self.n_step_weights = n_step_weights(her.n_step, her.n_step_mix, her.n_step_lambda)
 
     def store(self, episodes: Mapping[str, np.ndarray]) -> None:
         """Add new episodes to the replay buffer and the normaliser."""
@@ -65,10 +67,12 @@ class BatchSampler:
     def sample(self) -> tuple[Transitions, np.ndarray | None]:
         """Replay rows, then the demo rows, and the ``is_demo`` mask (None without demos)."""
         h, n_demo = self.her, self.demo_rows
-        replay = self.buffer.sample(self.rows - n_demo, h.replay_strategy, h.replay_prob, self.reward_fn, self.rng)
+        replay = self.buffer.sample(
+            self.rows - n_demo, h.replay_strategy, h.replay_prob, self.reward_fn, self.rng, h.n_step
+        )
         if self.demo_buffer is None:
             return replay, None
-        demo = self.demo_buffer.sample(n_demo, h.replay_strategy, self.demo_prob, self.reward_fn, self.rng)
+        demo = self.demo_buffer.sample(n_demo, h.replay_strategy, self.demo_prob, self.reward_fn, self.rng, h.n_step)
         is_demo = np.zeros(self.rows, bool)
         is_demo[self.rows - n_demo :] = True
         return concat_transitions([replay, demo]), is_demo
@@ -79,6 +83,18 @@ class BatchSampler:
         def put(x: np.ndarray) -> torch.Tensor:
             return torch.from_numpy(np.ascontiguousarray(x, np.float32)).to(self.device, non_blocking=True)
 
+        window = None
+        if tr.window is not None:
+            w = tr.window
+            batch, n, _ = w.obs.shape
+            inputs = self.normalizer(w.obs.reshape(batch * n, -1), np.repeat(tr.goal, n, axis=0))
+            window = StepWindow(
+                inputs=put(inputs.reshape(batch, n, -1)),
+                reward=put(w.reward),
+                steps=torch.from_numpy(w.steps).to(self.device),
+                terminal=put(w.terminal),
+                weights=self.n_step_weights.to(self.device),
+            )
         return TensorBatch(
             inputs=put(self.normalizer(tr.obs, tr.goal)),
             next_inputs=put(self.normalizer(tr.next_obs, tr.goal)),
@@ -86,6 +102,7 @@ class BatchSampler:
             reward=put(tr.reward),
             is_demo=torch.from_numpy(is_demo).to(self.device) if is_demo is not None else None,
             terminal=put(tr.terminal) if tr.terminal.any() else None,  # None: nothing terminal (Fetch)
+            window=window,
         )
 
     def next_batch(self) -> TensorBatch:

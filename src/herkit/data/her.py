@@ -39,6 +39,25 @@ class Transitions:
     episode: np.ndarray
     t: np.ndarray
     terminal: np.ndarray  # bool: the env terminated the episode after this transition (no bootstrap)
+    window: StepWindow | None = None  # n-step sampling only: the steps after this one, for the same goal
+
+
+@dataclass(frozen=True)
+class StepWindow:
+    """The ``n`` steps of a transition's episode from its own on, rewarded for the transition's goal,
+    for multi-step targets (:func:`herkit.agents.losses.n_step_target`).
+
+    ``steps`` is m = min(n, T_i - t), shorter where the episode ends (no padding past its end), and
+    shorter still where a step in it is terminal: the env ended the episode there with its own goal,
+    or (an env that ends its episodes on success) a relabelled goal is reached there. ``reward[:, i]``
+    is step t + i's reward, 0 for i >= m; ``obs[:, k - 1]`` is the state s_{t + min(k, m)} that the
+    k-step return bootstraps from; ``terminal``: nothing to bootstrap from at s_{t + m}.
+    """
+
+    obs: np.ndarray  # (batch, n, obs_dim)
+    reward: np.ndarray  # (batch, n) float32
+    steps: np.ndarray  # (batch,) int64, 1 .. n
+    terminal: np.ndarray  # (batch,) bool
 
 
 @dataclass(frozen=True)
@@ -122,6 +141,7 @@ def sample_transitions(
     reward_fn: RewardFn,
     rng: np.random.Generator,
     success_reward: float | None = None,
+    n_step: int = 1,
 ) -> Transitions:
     """Sample ``batch_size`` transitions uniformly from the stored episodes' transitions.
 
@@ -135,6 +155,9 @@ def sample_transitions(
     episodes on success, :attr:`herkit.core.spec.EnvSpec.ends_on_success`) a relabelled transition is
     terminal instead when it reaches its new goal (``reward == success_reward``; first-visit success,
     as spitis/mrl): every reached goal then ends the episode alike, whatever its goal.
+
+    ``n_step`` > 1 adds each transition's :class:`StepWindow` (no further random draws: the batch
+    is the one-step batch plus its windows).
     """
     n = episodes.n_episodes
     if n <= 0:
@@ -158,6 +181,10 @@ def sample_transitions(
         relabel[:] = False
     achieved_next = episodes.achieved_goal[row + 1]
     reward = np.asarray(reward_fn(achieved_next, goal, None), dtype=np.float32).reshape(batch_size)
+    terminal = _terminal(episodes, ep, t, relabel, reward, success_reward)
+    window = None
+    if n_step > 1:
+        window = step_window(episodes, ep, t, goal, relabel, n_step, reward_fn, success_reward)
     return Transitions(
         obs=episodes.obs[row],
         next_obs=episodes.obs[row + 1],
@@ -168,7 +195,46 @@ def sample_transitions(
         is_relabelled=relabel,
         episode=ep,
         t=t,
-        terminal=_terminal(episodes, ep, t, relabel, reward, success_reward),
+        terminal=terminal,
+        window=window,
+    )
+
+
+def step_window(
+    episodes: EpisodeRows,
+    ep: np.ndarray,
+    t: np.ndarray,
+    goal: np.ndarray,
+    relabel: np.ndarray,
+    n: int,
+    reward_fn: RewardFn,
+    success_reward: float | None = None,
+) -> StepWindow:
+    """The :class:`StepWindow` of transitions (ep, t) for their goals: steps t .. t + m - 1 of the same
+    episode, every reward recomputed for the one goal (as MHER's sampler, Yang et al. 2021, which
+    truncates the window at the episode's end the same way)."""
+    batch = t.shape[0]
+    length = episodes.lengths[ep]
+    steps = np.minimum(n, length - t)
+    offset = np.arange(n)
+    inside = offset[None, :] < steps[:, None]
+    # step t + i's next achieved goal, the last step's where i is past the window (masked below)
+    rows = episodes.starts[ep][:, None] + t[:, None] + 1 + np.minimum(offset[None, :], steps[:, None] - 1)
+    achieved = episodes.achieved_goal[rows.reshape(-1)]
+    reward = np.asarray(reward_fn(achieved, np.repeat(goal, n, axis=0), None), dtype=np.float32).reshape(batch, n)
+    terminal = episodes.terminated[ep] & (t + steps == length) & ~relabel
+    if success_reward is not None:
+        reached = (reward == success_reward) & inside & relabel[:, None]
+        first = np.where(reached.any(axis=1), reached.argmax(axis=1) + 1, n + 1)
+        steps = np.minimum(steps, first)
+        terminal = np.where(first <= steps, True, terminal)
+    reward = np.where(offset[None, :] < steps[:, None], reward, np.float32(0.0))
+    bootstrap = episodes.starts[ep][:, None] + t[:, None] + np.minimum(offset[None, :] + 1, steps[:, None])
+    return StepWindow(
+        obs=episodes.obs[bootstrap.reshape(-1)].reshape(batch, n, -1),
+        reward=reward,
+        steps=steps.astype(np.int64),
+        terminal=terminal,
     )
 
 
@@ -201,4 +267,10 @@ def _draw(
 
 def concat_transitions(parts: list[Transitions]) -> Transitions:
     """Rows of several batches in order (e.g. replay rows, then demo rows)."""
-    return Transitions(**{f.name: np.concatenate([getattr(p, f.name) for p in parts]) for f in fields(Transitions)})
+
+    def join(items: list[Any]) -> Any:
+        if isinstance(items[0], StepWindow):
+            return StepWindow(**{f.name: join([getattr(w, f.name) for w in items]) for f in fields(StepWindow)})
+        return None if items[0] is None else np.concatenate(items)
+
+    return Transitions(**{f.name: join([getattr(p, f.name) for p in parts]) for f in fields(Transitions)})

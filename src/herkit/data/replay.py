@@ -159,10 +159,11 @@ class ReplayBuffer:
         replay_prob: float,
         reward_fn: RewardFn,
         rng: np.random.Generator,
+        n_step: int = 1,
     ) -> Transitions:
         # the reward of a reached goal marks relabelled terminals, in an env that ends episodes on success
         success = self.spec.reward_range[1] if self.spec.ends_on_success else None
-        return sample_transitions(self.episodes(), batch_size, strategy, replay_prob, reward_fn, rng, success)
+        return sample_transitions(self.episodes(), batch_size, strategy, replay_prob, reward_fn, rng, success, n_step)
 
     def state_arrays(self) -> dict[str, np.ndarray]:
         """The stored rows, the slot table and the counters, as plain arrays (np.savez, no pickle)."""
