@@ -1,5 +1,6 @@
 """Training over several processes (torch.distributed, gloo): collectives, the learner step, the CLI."""
 
+import json
 import os
 import signal
 import subprocess
@@ -210,6 +211,20 @@ def test_resume_with_another_process_count_says_how(tmp_path):
     )
     assert r.returncode == 2
     assert "trained by 1 process(es); resume it with as many" in r.stderr
+
+
+@pytest.mark.integration
+def test_under_torchrun_an_env_beyond_fetch_gets_a_worker_per_process(tmp_path):
+    """Launched as torchrun launches (no --processes): the default of one worker per process counts
+    torchrun's processes, not --processes' 1 (which made 1 worker that could not split over 2)."""
+    run = tmp_path / "run"
+    argv = ["train", "--env", "tests.goal_envs:PointMass-v0", "--epochs", "1", "--cycles", "2", "--threads", "1",
+            "--batches-per-cycle", "2", "--test-rollouts", "1", "--out", str(run)]  # fmt: skip
+    code = "import sys; from herkit.runtime.distributed import launch; sys.exit(launch(2, sys.argv[1:]))"
+    r = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    train = json.loads((run / "config.json").read_text())["config"]["train"]
+    assert train["workers"] == 2 and train["processes"] == 2
 
 
 def test_workers_must_split_over_processes(capsys):

@@ -18,6 +18,7 @@ the ranks agree at every cycle boundary whether to stop, so they checkpoint toge
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -83,6 +84,8 @@ class Trainer:
         world: World = SINGLE,
     ) -> None:
         self.spec, self.reward_fn = probe(config.env.env_id, config.env.env_kwargs)
+        if world.size > 1 and config.train.processes != world.size:  # under torchrun: its count, as --help says
+            config = dataclasses.replace(config, train=dataclasses.replace(config.train, processes=world.size))
         self.config = cfg = resolve(config, self.spec.horizon)
         t = cfg.train
         self.world, self.paths = world, RunDir(run_dir)
