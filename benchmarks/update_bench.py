@@ -4,9 +4,11 @@
     python benchmarks/update_bench.py --device cuda --precision fp32 bf16 --batch 256 1024
     python benchmarks/update_bench.py --threads 1 --json out.json
     python benchmarks/update_bench.py --algo td3 sac tqc tqc-autograd --precision fp32 --batch 1024
+    python benchmarks/update_bench.py --algo td3 tqc --n-step 1 3 --precision bf16-hidden --batch 1024
 
 ``tqc-autograd`` is TQC with its quantile Huber loss written as plain autograd ops (the formula,
-as herkit had it before the fused loss): the alternative to ``tqc`` in the same run.
+as herkit had it before the fused loss): the alternative to ``tqc`` in the same run. ``--n-step``:
+multi-step targets (a random window of N states per transition: the target nets run on N x batch rows).
 
 Prints ms per update with the spread over repeats, alternating the configurations
 (the machine is noisy), and writes JSON. On CUDA it synchronises around each timed block.
@@ -24,25 +26,35 @@ from pathlib import Path
 import torch
 
 from herkit.agents import losses
-from herkit.agents.base import LearnerBase, TensorBatch, make_learner
+from herkit.agents.base import LearnerBase, StepWindow, TensorBatch, make_learner
 from herkit.core.config import make_config, resolve
 from herkit.core.envs import EnvSpec
 
 PUSH = EnvSpec("FetchPush-v4", obs_dim=25, goal_dim=3, action_dim=4, max_action=1.0, horizon=50)
 
 
-def random_batch(batch: int, device: torch.device, demo_rows: int = 0) -> TensorBatch:
+def random_batch(batch: int, device: torch.device, demo_rows: int = 0, n_step: int = 1) -> TensorBatch:
     g = torch.Generator().manual_seed(0)
     is_demo = None
     if demo_rows:
         is_demo = torch.zeros(batch, dtype=torch.bool)
         is_demo[batch - demo_rows :] = True
+    window = None
+    if n_step > 1:
+        window = StepWindow(
+            inputs=torch.randn(batch, n_step, 28, generator=g).to(device),
+            reward=(-torch.randint(0, 2, (batch, n_step), generator=g).float()).to(device),
+            steps=torch.randint(1, n_step + 1, (batch,), generator=g).to(device),
+            terminal=torch.zeros(batch, device=device),
+            weights=losses.n_step_weights(n_step, "lambda", 0.7).to(device),
+        )
     return TensorBatch(
         inputs=torch.randn(batch, 28, generator=g).to(device),
         next_inputs=torch.randn(batch, 28, generator=g).to(device),
         action=(torch.rand(batch, 4, generator=g) * 2 - 1).to(device),
         reward=(-torch.randint(0, 2, (batch,), generator=g).float()).to(device),
         is_demo=is_demo.to(device) if is_demo is not None else None,
+        window=window,
     )
 
 
@@ -75,49 +87,54 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--demos", action="store_true", help="half of each batch demo rows (BC + Q-filter)")
+    parser.add_argument("--n-step", type=int, nargs="+", default=[1], help="multi-step targets over N states")
     parser.add_argument("--json", default=None)
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
     device = torch.device(args.device)
-    cases = [(a, p, b) for b in args.batch for p in args.precision for a in args.algo]
+    cases = [(a, p, b, n) for b in args.batch for p in args.precision for a in args.algo for n in args.n_step]
     learners, batches = {}, {}
-    for algo, precision, batch in cases:
+    for algo, precision, batch, n_step in cases:
         overrides = {
             "algo": algo.removesuffix("-autograd"),
             "precision": precision,
+            "n_step": n_step,
             **({"demos": "x"} if args.demos else {}),
         }
         cfg = resolve(make_config(overrides), PUSH.horizon)
-        case = (algo, precision, batch)
+        case = (algo, precision, batch, n_step)
         learners[case] = make_learner(PUSH, cfg.agent, device, seed=0, demos=cfg.demos if args.demos else None)
-        batches[case] = random_batch(batch, device, batch // 2 if args.demos else 0)
+        batches[case] = random_batch(batch, device, batch // 2 if args.demos else 0, n_step)
         time_updates(learners[case], batches[case], 20, device, algo)  # warm-up
-    times: dict[tuple[str, str, int], list[float]] = {c: [] for c in cases}
+    times: dict[tuple[str, str, int, int], list[float]] = {c: [] for c in cases}
     for _ in range(args.repeats):
         for case in cases:
             times[case].append(time_updates(learners[case], batches[case], args.updates, device, case[0]))
     print(
         f"update on {device} ({torch.get_num_threads()} threads), ms per update, median of "
-        f"{args.repeats} x {args.updates}{' (half demo rows)' if args.demos else ''}; ratio: this / the first learner's"
+        f"{args.repeats} x {args.updates}{' (half demo rows)' if args.demos else ''}; ratio: this / the first "
+        "learner's (first --n-step's)"
     )
     rows = []
-    for (algo, precision, batch), ms in times.items():
-        first = statistics.median(times[(args.algo[0], precision, batch)])
+    for (algo, precision, batch, n_step), ms in times.items():
+        first = statistics.median(times[(args.algo[0], precision, batch, args.n_step[0])])
         row = {
             "algo": algo,
             "precision": precision,
             "batch": batch,
+            "n_step": n_step,
             "median_ms": statistics.median(ms),
             "min_ms": min(ms),
             "max_ms": max(ms),
             "ratio_to_first": statistics.median(ms) / first,
         }
         rows.append(row)
+        steps = f" n-step {n_step}" if len(args.n_step) > 1 else ""
         print(
-            f"  {algo:<12} {precision:<11} batch {batch:>5}: {row['median_ms']:7.2f} ms  (min {row['min_ms']:.2f}, "
-            f"max {row['max_ms']:.2f})  {row['ratio_to_first']:.2f}x"
+            f"  {algo:<12} {precision:<11} batch {batch:>5}{steps}: {row['median_ms']:7.2f} ms  "
+            f"(min {row['min_ms']:.2f}, max {row['max_ms']:.2f})  {row['ratio_to_first']:.2f}x"
         )
     if args.json:
         meta = {
