@@ -47,7 +47,7 @@ class BatchSampler:
         self.demo_buffer, self.demo_rows = demo_buffer, demo_rows if demo_buffer is not None else 0
         self.demo_prob = her.replay_prob if demo_her else 0.0
         self.reduce = reduce
-        self.n_step_weights = n_step_weights(her.n_step, her.n_step_mix, her.n_step_lambda)
+        self.n_step_weights = n_step_weights(her.n_step, her.n_step_mix, her.n_step_lambda).to(device)
 
     def store(self, episodes: Mapping[str, np.ndarray]) -> None:
         """Add new episodes to the replay buffer and the normaliser."""
@@ -93,7 +93,7 @@ class BatchSampler:
                 reward=put(w.reward),
                 steps=torch.from_numpy(w.steps).to(self.device),
                 terminal=put(w.terminal),
-                weights=self.n_step_weights.to(self.device),
+                weights=self.n_step_weights,
             )
         return TensorBatch(
             inputs=put(self.normalizer(tr.obs, tr.goal)),

@@ -227,7 +227,7 @@ def step_window(
         reached = (reward == success_reward) & inside & relabel[:, None]
         first = np.where(reached.any(axis=1), reached.argmax(axis=1) + 1, n + 1)
         steps = np.minimum(steps, first)
-        terminal = np.where(first <= steps, True, terminal)
+        terminal = terminal | reached.any(axis=1)
     reward = np.where(offset[None, :] < steps[:, None], reward, np.float32(0.0))
     bootstrap = episodes.starts[ep][:, None] + t[:, None] + np.minimum(offset[None, :] + 1, steps[:, None])
     return StepWindow(
