@@ -9,12 +9,15 @@ import pytest
 from herkit.lab import store
 
 
-def kept_run(root: Path, rel: str, epochs: int, target: int, demos: bytes | None = None) -> Path:
+def kept_run(
+    root: Path, rel: str, epochs: int, target: int, demos: bytes | None = None, stop_at_success: float | None = None
+) -> Path:
     run = root / rel
     run.mkdir(parents=True)
     rows = "".join(f"{e},{0.1 * e}\n" for e in range(1, epochs + 1))
     (run / "progress.csv").write_text("epoch,test/success_rate\n" + rows)
-    (run / "config.json").write_text(json.dumps({"config": {"train": {"epochs": target}}}))
+    train = {"epochs": target, "stop_at_success": stop_at_success}
+    (run / "config.json").write_text(json.dumps({"config": {"train": train}}))
     (run / "sweep_run.json").write_text('{"variant": "v", "env_id": "E", "seed": 1}')
     if demos is not None:
         (run / "demos").mkdir()
@@ -42,6 +45,22 @@ def test_restore_brings_back_finished_runs_with_their_demos_and_skips_the_rest(t
     assert json.loads((teacher / "sweep_run.json").read_text())["variant"] == "v"
     assert not (sweep / "E/student/s1").exists()
     assert (sweep / "E/other/s1/progress.csv").read_text() == "mine\n"
+
+
+def test_a_run_that_stopped_at_its_success_level_is_restored_and_counts_as_done(tmp_path):
+    """The time-to-solve protocol's runs stop at 0.9, long before their 30 epochs: restored, or a fresh
+    machine would train every solved run again."""
+    from herkit.lab.sweep import SweepRun
+
+    results, sweep = tmp_path / "results", tmp_path / "sweep"
+    kept_run(results, "E/solved/s1", epochs=9, target=30, stop_at_success=0.9)  # its last row: 0.9
+    kept_run(results, "E/short/s1", epochs=8, target=30, stop_at_success=0.9)  # stopped at 0.8: interrupted
+    store.restore(results, sweep)
+    assert (sweep / "E/solved/s1/progress.csv").is_file() and not (sweep / "E/short/s1").exists()
+    run = SweepRun(
+        env_id="E", variant="solved", seed=1, out=sweep / "E/solved/s1", settings={}, target=30, stop_at_success=0.9
+    )
+    assert run.finished()
 
 
 def test_a_restored_teacher_counts_as_done_for_the_sweep(tmp_path):

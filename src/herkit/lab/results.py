@@ -331,11 +331,21 @@ def epochs_of(run: Path) -> tuple[int, int | None]:
 
 
 def finished_since(run: Path) -> bool:
-    """Whether the run directory's progress.csv has all the epochs its config asked for: true of a run
-    the sweep summary lists as not done but that was resumed with ``herkit train --resume`` outside
-    the sweep."""
+    """Whether the run directory holds a finished run: all the epochs its config asked for, or stopped
+    on reaching its ``stop_at_success`` (as ``SweepRun.finished`` counts it). True of a run the sweep
+    summary lists as not done but that was resumed with ``herkit train --resume`` outside the sweep,
+    and of a time-to-solve run that stopped at 0.9 after 10 of its 30 epochs."""
     done, target = epochs_of(run)
-    return target is not None and done >= target
+    if target is None:
+        return False
+    if done >= target:
+        return True
+    try:
+        level = json.loads((run / "config.json").read_text())["config"]["train"].get("stop_at_success")
+        rows = read_progress(run / "progress.csv")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return False
+    return level is not None and bool(rows) and rows[-1].get("test/success_rate", math.nan) >= level
 
 
 def sweep_gaps(paths: list[str | Path]) -> list[str]:

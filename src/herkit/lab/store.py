@@ -17,8 +17,9 @@ in a sweep and finished with ``herkit train --resume`` outside it).
 config.json, sweep_run.json, the unpacked demos, policy.pt), so that ``herkit sweep`` on a new machine
 counts them as done, their students find their teachers' demos, and a ``demos_record`` student can
 record from its teacher's final policy (the sweep takes policy.pt where the checkpoint is missing).
-Runs that did not reach their target epochs are left out: their checkpoints (with the replay buffer)
-are not in git, and the sweep starts them again. A run directory that exists already is never touched.
+Runs that did not reach their target epochs (nor their ``stop_at_success``) are left out: their
+checkpoints (with the replay buffer) are not in git, and the sweep starts them again. A run directory
+that exists already is never touched.
 """
 
 from __future__ import annotations
@@ -93,7 +94,7 @@ def restore(results: Path, sweep: Path) -> None:
     for kept in run_dirs(results):
         run = sweep / kept.relative_to(results)
         done, target = epochs_of(kept)
-        if target is None or done < target:
+        if not finished_since(kept):
             print(f"skip {run}: {done} of {target or '?'} epochs (the sweep runs it again)")
             continue
         if run.exists():
