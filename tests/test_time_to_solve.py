@@ -96,6 +96,22 @@ def test_env_steps_to_solve_and_a_note_where_epochs_differ_in_size():
     assert "| w1 | 1 | 12 | 12 | 60k |" in text and "compare env steps" in text
 
 
+def test_the_figure_puts_runs_of_unlike_epochs_on_one_env_step_axis_beside_the_published_point(tmp_path):
+    runs = {
+        "base": {1: [{**r, "env_steps": r["epoch"] * 20_000} for r in rows(solved_at(3, 30))]},
+        "w1": {1: [{**r, "env_steps": r["epoch"] * 5_000} for r in rows(solved_at(4, 30))]},
+    }
+    fig = time_to_solve.plot(time_to_solve.analyse(runs, {}, "base", 30), tmp_path / "f.png", "FetchPush-v4")
+    by_steps = {line.get_label(): line for line in fig.axes[1].get_lines()}
+    assert list(by_steps["base"].get_xdata()) == pytest.approx([0.02, 0.04, 0.06])  # millions of env steps
+    assert list(by_steps["w1"].get_xdata()) == pytest.approx([0.005, 0.01, 0.015, 0.02])
+    star = by_steps["spitis/mrl: 0.9 at ~0.27M"]
+    assert list(star.get_xdata()) == [0.27] and list(star.get_ydata()) == [0.9]
+    assert (tmp_path / "f.png").stat().st_size > 0
+    fig = time_to_solve.plot(time_to_solve.analyse(runs, {}, "base", 30), tmp_path / "g.png", "PointMass-v0")
+    assert not any("mrl" in str(line.get_label()) for line in fig.axes[1].get_lines())  # nothing published
+
+
 def test_an_unfinished_run_is_shown_but_neither_fails_nor_pairs():
     runs = {
         "base": {s: rows(solved_at(8, 30)) for s in range(1, 6)},

@@ -7,7 +7,8 @@ is the run's clock; runs timed only before it, as the first ones were, use that 
 variant: the epoch and the wall time at which test success first reached 0.5 and 0.9, in seconds and
 in SB3 epochs; the median and spread over seeds; how many seeds never got there; the paired per-seed
 differences against the baseline; and the protocol's verdict on whether the variant may become the
-default. Writes JSON and a figure (success against wall time and against epochs).
+default. Writes JSON and a figure (success against wall time and against env steps, with the
+published env steps to 0.9 marked where known).
 
     python benchmarks/time_to_solve.py experiments/time-to-solve-push.toml --baseline fp32 \\
         -o docs/benchmarks/time-to-solve-push
@@ -217,27 +218,46 @@ def table(result: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def plot(result: dict[str, Any], out: Path) -> None:
+# Env steps to 0.9 test success published for these tasks, read off spitis/mrl's benchmark plots
+# (DDPG+HER, 8 envs, 3 seeds, futureactual relabelling; ../shared/REFERENCE.md): marked on the figure.
+PUBLISHED_0_9: dict[str, tuple[float, str]] = {
+    "FetchPush-v4": (270_000, "spitis/mrl: 0.9 at ~0.27M"),
+    "FetchPickAndPlace-v4": (550_000, "spitis/mrl: 0.9 at ~0.55M"),
+}
+
+
+def plot(result: dict[str, Any], out: Path, env_id: str | None = None) -> Any:
+    """Test success against wall time and against env steps, one line a run, a colour a variant; the
+    published env steps to 0.9 for ``env_id`` (PUBLISHED_0_9), where known, as a marked point. Saved
+    to ``out``; returns the matplotlib figure."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (by_wall, by_epoch) = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    fig, (by_wall, by_steps) = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for i, (variant, summary) in enumerate(result["variants"].items()):
         for j, e in enumerate(summary["seeds"].values()):
-            label = variant if j == 0 else None
-            by_wall.plot([w / 60 for w in e["wall"]], e["curve"], color=colors[i % len(colors)], alpha=0.8, label=label)
-            by_epoch.plot(range(1, len(e["curve"]) + 1), e["curve"], color=colors[i % len(colors)], alpha=0.8)
-    for ax, xlabel in ((by_wall, "wall time (min)"), (by_epoch, "epoch")):
+            style = {"color": colors[i % len(colors)], "alpha": 0.8, "label": variant if j == 0 else None}
+            by_wall.plot([w / 60 for w in e["wall"]], e["curve"], **style)
+            per_epoch = e["env_steps_per_epoch"] or 0.0
+            by_steps.plot([per_epoch * k / 1e6 for k in range(1, len(e["curve"]) + 1)], e["curve"], **style)
+    if env_id in PUBLISHED_0_9:
+        steps, label = PUBLISHED_0_9[env_id]
+        by_steps.plot([steps / 1e6], [0.9], marker="*", ms=14, color="black", ls="none", label=label)
+        by_steps.legend(loc="lower right")
+    for ax, xlabel in ((by_wall, "wall time (min)"), (by_steps, "env steps (millions)")):
         ax.axhline(0.9, color="grey", lw=0.8, ls="--")
         ax.set_xlabel(xlabel)
         ax.grid(alpha=0.3)
     by_wall.set_ylabel("test success rate")
     by_wall.legend()
+    if env_id:
+        fig.suptitle(env_id)
     fig.tight_layout()
     fig.savefig(out, dpi=110)
+    return fig
 
 
 def main(clock: Clock | None = None) -> int:
@@ -293,7 +313,7 @@ def main(clock: Clock | None = None) -> int:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.with_suffix(".json").write_text(json.dumps(result, indent=1))
     args.out.with_suffix(".md").write_text(text + "\n")
-    plot(result, args.out.with_suffix(".png"))
+    plot(result, args.out.with_suffix(".png"), spec.runs[0].env_id if spec.runs else None)
     print(f"wrote {args.out.with_suffix('.json')}, .md and .png")
     return 0
 
