@@ -285,7 +285,8 @@ def test_an_n_step_run_resumes_with_its_setting(tmp_path, capsys):
     from herkit.cli import main
 
     run = tmp_path / "run"
-    assert run_herkit("train", *QUICK, "--epochs", "1", "--n-step", "3", "--out", str(run)).returncode == 0
+    first = run_herkit("train", *QUICK, "--epochs", "1", "--n-step", "3", "--out", str(run))
+    assert first.returncode == 0 and "3-step targets (lambda 0.7)" in first.stdout.splitlines()[0]
     assert main(["train", "--resume", str(run), "--n-step", "1"]) == 2
     assert "--resume cannot change n_step" in capsys.readouterr().err
     assert run_herkit("train", "--resume", str(run), "--epochs", "2").returncode == 0

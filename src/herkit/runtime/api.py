@@ -214,10 +214,13 @@ def _run(trainer: Trainer, world: World, callback: EpochCallback | None, echo: E
     cfg = trainer.config
     processes = f", {world.size} processes" if world.size > 1 else ""
     preset = f", preset {cfg.train.preset}" if cfg.train.preset != "paper" else ""
+    her = cfg.her
+    mix = f"lambda {her.n_step_lambda}" if her.n_step_mix == "lambda" else "uncorrected"
+    n_step = f"{her.n_step}-step targets ({mix}), " if her.n_step > 1 else ""
     echo(
         f"herkit {__version__}: {registry.get(cfg.agent.algo).title}+HER on {cfg.env.env_id}, {cfg.train.epochs} "
         f"epochs x {cfg.train.cycles} cycles, workers {cfg.train.workers} (batch {cfg.total_batch_size}{processes}), "
-        f"targets {cfg.agent.polyak} each {cfg.agent.target_update.replace('_', ' ')}, "
+        f"targets {cfg.agent.polyak} each {cfg.agent.target_update.replace('_', ' ')}, {n_step}"
         f"{cfg.agent.precision}{preset}, device {trainer.device}, seed {cfg.train.seed}\n"
         f"run directory: {trainer.paths.path}"
     )
