@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from herkit.agents import losses
-from herkit.agents.base import StepWindow, TensorBatch, make_learner
+from herkit.agents.base import TensorBatch, TensorWindow, make_learner
 from herkit.agents.normalizer import InputNormalizer
 from herkit.core import registry
 from herkit.core.config import ConfigError, make_config, resolve
@@ -142,7 +142,7 @@ def with_window(b, seed=5, n=N, lam=0.5):
     reward[:, 0] = b.reward
     reward[torch.arange(n)[None, :] >= steps[:, None]] = 0.0
     terminal = (torch.rand(rows, generator=g) < 0.3).float()
-    window = StepWindow(inputs, reward, steps, terminal, losses.n_step_weights(n, "lambda", lam))
+    window = TensorWindow(inputs, reward, steps, terminal, losses.n_step_weights(n, "lambda", lam))
     return TensorBatch(b.inputs, b.next_inputs, b.action, b.reward, window=window)
 
 

@@ -41,11 +41,11 @@ class TensorBatch:
     reward: torch.Tensor
     is_demo: torch.Tensor | None = None  # bool (batch,): rows from the demo buffer
     terminal: torch.Tensor | None = None  # float (batch,): 1 where the env terminated after the transition
-    window: StepWindow | None = None  # n-step sampling only (herkit.data.her.StepWindow, on the device)
+    window: TensorWindow | None = None  # n-step sampling only (herkit.data.her.StepWindow as tensors, on the device)
 
 
 @dataclass(frozen=True)
-class StepWindow:
+class TensorWindow:
     """The steps after each transition, for multi-step targets (:func:`losses.n_step_target`)."""
 
     inputs: torch.Tensor  # (batch, n, input_dim): normalised (s_{t + min(k, m)}, goal), k = 1 .. n

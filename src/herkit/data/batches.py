@@ -10,7 +10,7 @@ from collections.abc import Mapping
 import numpy as np
 import torch
 
-from herkit.agents.base import StepWindow, TensorBatch
+from herkit.agents.base import TensorBatch, TensorWindow
 from herkit.agents.losses import n_step_weights
 from herkit.agents.normalizer import InputNormalizer, Reduce
 from herkit.core.config import HerConfig
@@ -88,7 +88,7 @@ class BatchSampler:
             w = tr.window
             batch, n, _ = w.obs.shape
             inputs = self.normalizer(w.obs.reshape(batch * n, -1), np.repeat(tr.goal, n, axis=0))
-            window = StepWindow(
+            window = TensorWindow(
                 inputs=put(inputs.reshape(batch, n, -1)),
                 reward=put(w.reward),
                 steps=torch.from_numpy(w.steps).to(self.device),
