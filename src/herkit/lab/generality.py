@@ -338,6 +338,7 @@ def plot(spec: dict[str, Any], out: Path, figure: Path) -> None:
         return
     fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 3.4), squeeze=False)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    legend: dict[str, Any] = {}  # one entry a learner, from whichever panel it first appears in
     for ax, env_name in zip(axes[0], envs, strict=True):
         for index, learner_name in enumerate(spec["learners"]):
             for seed in spec["seeds"]:
@@ -345,16 +346,16 @@ def plot(spec: dict[str, Any], out: Path, figure: Path) -> None:
                 if not path.exists():
                     continue
                 curve = read_curve(path)
-                label = learner_name if seed == spec["seeds"][0] else None
                 steps = [r["env_steps"] / 1000 for r in curve]
-                ax.plot(steps, [r["success"] for r in curve], color=colours[index % 10], lw=1, alpha=0.8, label=label)
+                (line,) = ax.plot(steps, [r["success"] for r in curve], color=colours[index % 10], lw=1, alpha=0.8)
+                legend.setdefault(learner_name, line)
         ax.set_title(spec["envs"][env_name]["id"].split(":")[-1], fontsize=10)
         ax.set_xlabel("env steps (thousands)")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
     axes[0][0].set_ylabel("test success")
-    axes[0][0].legend(fontsize=7)
-    fig.tight_layout()
+    fig.legend(legend.values(), legend.keys(), loc="lower center", ncol=min(len(legend), 6), fontsize=7)
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     figure.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(figure, dpi=110)
 
