@@ -140,6 +140,13 @@ MUTANTS: list[tuple[str, str, str, str]] = [
     ("the window's bootstrap states all the one-step transition's next state", "agents/base.py",
      "return self.inputs.reshape(-1, self.inputs.shape[-1])",
      "return self.inputs[:, :1].expand_as(self.inputs).reshape(-1, self.inputs.shape[-1])"),
+    ("n-step rewards zeroed past the episode's end but kept past a reached goal's", "data/her.py",
+     "reward = np.where(offset[None, :] < steps[:, None], reward, np.float32(0.0))",
+     "reward = np.where(offset[None, :] < np.minimum(n, length - t)[:, None], reward, np.float32(0.0))"),
+    ("an n-step window cut at the last visit of a reached goal, not the first", "data/her.py",
+     "reached.argmax(axis=1) + 1", "n - reached[:, ::-1].argmax(axis=1)"),
+    ("the window's terminal flag the one-step transition's", "data/batches.py",
+     "terminal=put(w.terminal),", "terminal=put(tr.terminal),"),
 ]  # fmt: skip
 
 

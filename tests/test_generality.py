@@ -52,8 +52,13 @@ def test_herkit_is_tested_every_eval_every_env_steps_or_the_spec_is_refused():
     point = {"id": "tests.goal_envs:PointMass-v0", "steps": 10000}
     assert generality.herkit_schedule(point, {"workers": 1}, spec) == {"cycles": 20, "test_rollouts": 20}
     assert generality.herkit_schedule(point, {"workers": 4}, spec) == {"cycles": 5, "test_rollouts": 5}
-    with pytest.raises(SpecError, match="eval_every 2000 must be a multiple of a cycle's 600 env steps"):
-        generality.herkit_schedule(point, {"workers": 6}, spec)
+    # each condition alone: 3 workers divide 24 test episodes but a cycle is 300 steps (2000 % 300);
+    # 5 workers make a 500-step cycle (2000 % 500 == 0) but do not divide 22 test episodes
+    with pytest.raises(SpecError, match="eval_every 2000 must be a multiple of a cycle's 300 env steps"):
+        generality.herkit_schedule(point, {"workers": 3}, {**spec, "test_episodes": 24})
+    with pytest.raises(SpecError, match="test_episodes 22 of the 5 workers"):
+        generality.herkit_schedule(point, {"workers": 5}, {**spec, "test_episodes": 22})
+    assert generality.herkit_schedule(point, {"workers": 5}, spec) == {"cycles": 4, "test_rollouts": 4}
     flip = {"id": "tests.goal_envs:BitFlip-v0", "steps": 10240, "eval_every": 2048}
     assert generality.herkit_schedule(flip, {}, spec) == {"cycles": 64, "test_rollouts": 20}  # 1 worker off Fetch
 

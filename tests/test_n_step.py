@@ -25,8 +25,8 @@ from tests.test_sac import draws, move_critic_targets, sampled
 GAMMA = 0.9  # the toy spec's horizon 10
 
 
-def windows(n_step, prob=0.8, success=None, lengths=None, terminated=None, batch=3000, seed=0):
-    eps = tagged_episodes(5, 10)
+def windows(n_step, prob=0.8, success=None, lengths=None, terminated=None, batch=3000, seed=0, eps=None):
+    eps = tagged_episodes(5, 10) if eps is None else eps
     if lengths is not None:
         eps = {**eps, "lengths": np.asarray(lengths), "terminated": np.asarray(terminated)}
     rows = as_rows(eps)
@@ -70,6 +70,25 @@ def test_a_reached_goal_ends_the_window_in_an_env_that_ends_episodes_on_success(
     assert np.array_equal(w.terminal, hit) and hit.any() and (~hit & tr.is_relabelled).any()
     assert np.array_equal(w.terminal[w.steps == 1], tr.terminal[w.steps == 1])  # as the one-step rule
     assert (w.reward[np.arange(3000), w.steps - 1][hit] == 0.0).all()  # the window ends on the success
+    past = np.arange(4)[None, :] >= w.steps[:, None]
+    assert (w.reward[past] == 0.0).all() and past[hit & (w.steps < natural)].any()  # nothing after it
+    k = np.arange(1, 5)[None, :]
+    assert np.array_equal(w.obs[:, :, 1], tr.t[:, None] + np.minimum(k, w.steps[:, None]))  # nor its states
+
+
+def test_the_window_ends_at_the_first_visit_of_a_goal_reached_twice():
+    eps = tagged_episodes(5, 10)
+    eps["achieved_goal"][:, 6] = eps["achieved_goal"][:, 5]  # the object rests at goal 5 for two steps
+    tr = windows(4, success=0.0, eps=eps)
+    tag = eps["achieved_goal"][:, :, 1]  # (episode, index) -> the achieved goal's tag
+    expected = []
+    for e, t, goal, relabelled in zip(tr.episode, tr.t, tr.goal[:, 1], tr.is_relabelled, strict=True):
+        natural = min(4, 10 - t)
+        first = next((i + 1 for i in range(natural) if relabelled and tag[e, t + i + 1] == goal), natural)
+        expected.append(first)
+    assert np.array_equal(tr.window.steps, expected)
+    twice = tr.is_relabelled & (tr.goal[:, 1] == 5) & (tr.t >= 2) & (tr.t <= 4)  # both visits in the window
+    assert twice.any() and (tr.window.steps[twice] == 5 - tr.t[twice]).all()
 
 
 def test_an_episode_the_env_terminated_ends_the_window_for_its_own_goal_only():
@@ -250,6 +269,7 @@ def test_the_batch_sampler_normalises_the_window_with_the_transitions_goal():
     spec = EnvSpec("Toy-v0", obs_dim=2, goal_dim=3, action_dim=2, max_action=1.0, horizon=10)
     buffer = ReplayBuffer(spec, 1000)
     eps = tagged_episodes(6, 10)
+    eps = {**eps, "lengths": np.array([10, 4, 10, 6, 10, 3]), "terminated": np.array([0, 1, 0, 1, 0, 1], bool)}
     buffer.store(eps, np.random.default_rng(0))
     normalizer = InputNormalizer(2, 3, 200.0, 0.01, 5.0)
     normalizer.update(eps["obs"].reshape(-1, 2), eps["achieved_goal"].reshape(-1, 3))
@@ -263,6 +283,9 @@ def test_the_batch_sampler_normalises_the_window_with_the_transitions_goal():
     assert torch.equal(w.inputs[:, 3], torch.from_numpy(np.asarray(last, np.float32)))
     assert w.weights.tolist() == pytest.approx([8 / 15, 4 / 15, 2 / 15, 1 / 15])
     assert torch.equal(w.steps, torch.from_numpy(tr.window.steps))
+    assert torch.equal(w.reward, torch.from_numpy(tr.window.reward))
+    assert torch.equal(w.terminal, torch.from_numpy(tr.window.terminal.astype(np.float32)))
+    assert w.terminal.any() and not torch.equal(w.terminal, b.terminal)  # the window's flag, not the step's
 
 
 # ------------------------------------------------------------------ settings

@@ -7,6 +7,7 @@ from pathlib import Path
 import pytest
 
 from herkit.lab import store
+from herkit.lab.results import finished_since
 
 
 def kept_run(
@@ -43,6 +44,8 @@ def test_restore_brings_back_finished_runs_with_their_demos_and_skips_the_rest(t
     assert (teacher / "progress.csv").read_text() == (results / "E/teacher/s1/progress.csv").read_text()
     assert (teacher / "demos" / "main_data.hdf5").read_bytes() == b"demo bytes"
     assert json.loads((teacher / "sweep_run.json").read_text())["variant"] == "v"
+    assert (teacher / "config.json").read_text() == (results / "E/teacher/s1/config.json").read_text()
+    assert finished_since(teacher) and (teacher / "progress.csv").is_file()
     assert not (sweep / "E/student/s1").exists()
     assert (sweep / "E/other/s1/progress.csv").read_text() == "mine\n"
 
@@ -91,17 +94,19 @@ def test_restore_brings_back_the_exported_policy_and_the_sweep_records_from_it(t
         dataset = str(tmp_path / f"student-{which}" / f"demos-{which}-5")
         student = SweepRun("E", "student", 1, tmp_path / "student", {"dataset": dataset}, target=20, teacher=teacher)
         student.record = (5, which)
+        before = len(commands)
         assert sweep._record_demos(student, None) is None
+        assert len(commands) == before + 1  # one record command a call
         return commands[-1]
 
     cmd = record("latest")  # no checkpoint (not in git): the restored export of the latest one
     assert cmd[cmd.index("record") + 1] == str(teacher_dir / "policy.pt")
     cmd = record("best")  # the export is of latest, not of best: the run dir, whose error says what is missing
-    assert cmd[cmd.index("record") + 1] == str(teacher_dir)
+    assert cmd[cmd.index("record") + 1] == str(teacher_dir) and cmd[cmd.index("--checkpoint") + 1] == "best"
     (teacher_dir / "checkpoints").mkdir()
     (teacher_dir / "checkpoints" / "latest.pt").write_bytes(b"")
     cmd = record("latest")  # a teacher with its checkpoint records from it, as before
-    assert cmd[cmd.index("record") + 1] == str(teacher_dir)
+    assert cmd[cmd.index("record") + 1] == str(teacher_dir) and cmd[cmd.index("--checkpoint") + 1] == "latest"
 
 
 class Completed:

@@ -61,6 +61,7 @@ def test_failures_count_as_later_than_the_budget_and_four_pairs_are_not_enough()
     assert fast["failed_0.9"] == 1 and fast["median_epoch_0.9_with_failures"] == 7.5  # (7 + 8) / 2
     assert fast["median_epoch_0.9"] == 7  # of the seeds that got there
     checks = fast["protocol"]["checks"]
+    assert checks["no more seeds failing 0.9"] and checks["median epoch to 0.9 at most 1 later"]
     assert not checks["5 paired seeds"] and not fast["protocol"]["may_become_default"]
 
 
@@ -97,14 +98,18 @@ def test_env_steps_to_solve_and_a_note_where_epochs_differ_in_size():
 
 
 def test_the_figure_puts_runs_of_unlike_epochs_on_one_env_step_axis_beside_the_published_point(tmp_path):
+    uneven = [5_000, 9_000, 15_000, 18_000]  # an env that ends episodes early: epochs of unequal size
     runs = {
         "base": {1: [{**r, "env_steps": r["epoch"] * 20_000} for r in rows(solved_at(3, 30))]},
-        "w1": {1: [{**r, "env_steps": r["epoch"] * 5_000} for r in rows(solved_at(4, 30))]},
+        "w1": {1: [{**r, "env_steps": steps} for r, steps in zip(rows(solved_at(4, 30), 30.0), uneven)]},
     }
     fig = time_to_solve.plot(time_to_solve.analyse(runs, {}, "base", 30), tmp_path / "f.png", "FetchPush-v4")
     by_steps = {line.get_label(): line for line in fig.axes[1].get_lines()}
     assert list(by_steps["base"].get_xdata()) == pytest.approx([0.02, 0.04, 0.06])  # millions of env steps
-    assert list(by_steps["w1"].get_xdata()) == pytest.approx([0.005, 0.01, 0.015, 0.02])
+    assert list(by_steps["w1"].get_xdata()) == pytest.approx([0.005, 0.009, 0.015, 0.018])
+    by_wall = {line.get_label(): line for line in fig.axes[0].get_lines()}
+    assert list(by_wall["w1"].get_xdata()) == pytest.approx([0.5, 1.0, 1.5, 2.0])  # minutes
+    assert list(by_wall["w1"].get_ydata()) == [0.2, 0.2, 0.2, 0.95]
     star = by_steps["spitis/mrl: 0.9 at ~0.27M"]
     assert list(star.get_xdata()) == [0.27] and list(star.get_ydata()) == [0.9]
     assert (tmp_path / "f.png").stat().st_size > 0
@@ -153,7 +158,8 @@ def test_run_sweep_times_the_machine_before_every_run_and_after_the_ones_that_fi
         def finished(self):
             return self.done
 
-    runs = [Run(1, True), Run(2, False)]
+    runs = [Run(3, True), Run(1, True), Run(2, False), Run(4, True)]
+    runs[3].done = True  # finished before: neither run nor timed
     spec = type("Spec", (), {"runs": runs, "out": tmp_path, "spec_path": tmp_path / "s.toml", "log": print})
     timings = iter([31.0, 49.0, 33.0, 99.0])
     ran = []
@@ -169,10 +175,14 @@ def test_run_sweep_times_the_machine_before_every_run_and_after_the_ones_that_fi
     monkeypatch.setattr(time_to_solve.sweep, "run", run_one)
     clocks, saves = {}, []
     time_to_solve.run_sweep(
-        tmp_path / "s.toml", clocks, "FetchPush-v4", lambda: saves.append(json.dumps(clocks)), set(),
-        clock=lambda env, seed: next(timings),
+        tmp_path / "s.toml", clocks, "FetchPush-v4", lambda: saves.append(json.dumps(clocks)), {("v", 3)},
+        clock=lambda env, seed: next(timings), seeds={1, 2, 4},
     )  # fmt: skip
-    assert ran == ["E/v/s1", "E/v/s2"]
+    assert ran == ["E/v/s1", "E/v/s2"]  # s3 left out by --seeds (it would go last: --extra has it), s4 done
+    time_to_solve.run_sweep(
+        tmp_path / "s.toml", {}, "FetchPush-v4", lambda: None, {("v", 3)}, clock=lambda env, seed: 1.0
+    )  # fmt: skip
+    assert ran == ["E/v/s1", "E/v/s2", "E/v/s2", "E/v/s3"]  # s2 again (unfinished), then the later one
     assert clocks == {"E/v/s1": {"before": 31.0, "after": 49.0}, "E/v/s2": {"before": 33.0}}  # s2 was cut short
     # Each timing is saved (clocks.json written) as soon as it is made, before the next run starts.
     assert [json.loads(x) for x in saves] == [

@@ -117,6 +117,7 @@ def analyse(
             entry["mean_success"] = statistics.fmean(r["test/success_rate"] for r in rows) if rows else None
             entry["curve"] = [r["test/success_rate"] for r in rows]
             entry["wall"] = [r["wall_s"] for r in rows]
+            entry["env_steps"] = [r["env_steps"] for r in rows] if entry["env_steps_per_epoch"] else None
             for level in THRESHOLDS:
                 row = first_row_reaching(rows, level)
                 entry[f"epoch_{level}"] = int(row["epoch"]) if row else None
@@ -241,8 +242,8 @@ def plot(result: dict[str, Any], out: Path, env_id: str | None = None) -> Any:
         for j, e in enumerate(summary["seeds"].values()):
             style = {"color": colors[i % len(colors)], "alpha": 0.8, "label": variant if j == 0 else None}
             by_wall.plot([w / 60 for w in e["wall"]], e["curve"], **style)
-            per_epoch = e["env_steps_per_epoch"] or 0.0
-            by_steps.plot([per_epoch * k / 1e6 for k in range(1, len(e["curve"]) + 1)], e["curve"], **style)
+            if e.get("env_steps"):  # each epoch's own count (episodes that end early make epochs unequal)
+                by_steps.plot([x / 1e6 for x in e["env_steps"]], e["curve"], **style)
     if env_id in PUBLISHED_0_9:
         steps, label = PUBLISHED_0_9[env_id]
         by_steps.plot([steps / 1e6], [0.9], marker="*", ms=14, color="black", ls="none", label=label)
