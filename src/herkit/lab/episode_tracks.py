@@ -7,9 +7,11 @@ episode comes as ``(track, goal, success)``.
 
 from __future__ import annotations
 
+import argparse
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -55,3 +57,36 @@ def save_json(path: Path, meta: dict, results: dict) -> None:
         if {k: saved.get(k) for k in meta} == meta:
             results = {**saved.get("sources", {}), **results}
     path.write_text(json.dumps({**meta, "sources": dict(sorted(results.items()))}, indent=1))
+
+
+def breakdown_main(
+    description: str,
+    demos_help: str,
+    demo_report: Callable[[str], dict[str, Any]],
+    policy_report: Callable[[Path, int, int], dict[str, Any]],
+) -> int:
+    """The breakdown scripts' command line: each source through ``policy_report(path, episodes, seed)``,
+    or with ``--demos`` through ``demo_report(source)`` (each prints its table and returns its JSON
+    entry), then the entries into ``--json``."""
+    parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument(
+        "sources", nargs="+", help="policy.pt files (herkit export) or run dirs; with --demos, demo sets"
+    )
+    parser.add_argument("--demos", action="store_true", help=demos_help)
+    parser.add_argument("--episodes", type=int, default=200, help="episodes per policy")
+    parser.add_argument("--seed", type=int, default=7_000_000, help="first episode's reset seed")
+    parser.add_argument(
+        "--json",
+        type=Path,
+        default=None,
+        help="where to write the tables and every episode (added to the file if it has the same settings)",
+    )
+    args = parser.parse_args()
+    results = {
+        source: demo_report(source) if args.demos else policy_report(Path(source), args.episodes, args.seed)
+        for source in args.sources
+    }
+    if args.json:
+        meta = {"demos": args.demos} if args.demos else {"seed": args.seed, "episodes": args.episodes}
+        save_json(args.json, meta, results)
+    return 0

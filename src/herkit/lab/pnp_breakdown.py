@@ -19,7 +19,6 @@ not within the 5 cm success radius at the end).
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from dataclasses import asdict, dataclass
@@ -28,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from herkit.lab.episode_tracks import demo_tracks, policy_tracks, save_json
+from herkit.lab.episode_tracks import breakdown_main, demo_tracks, policy_tracks
 
 # Target heights above the object's resting height, in metres: on the table, low, middle, high.
 HEIGHT_BINS = (0.0, 0.01, 0.10, 0.25, 0.46)
@@ -107,52 +106,34 @@ def demo_table(episodes: list[Episode]) -> dict[str, dict[str, float | int]]:
     }
 
 
-def run_episodes(policy_path: Path, episodes: int, seed: int) -> list[Episode]:
-    return [episode_of(*t) for t in policy_tracks(policy_path, episodes, seed)]
+def demo_report(source: str) -> dict[str, Any]:
+    """Print a demo set's table; its JSON entry."""
+    episodes = demo_episodes(source)
+    table = demo_table(episodes)
+    print(f"\n{source}: {len(episodes)} demo episodes")
+    print("| target | episodes | share | object lifted 2 cm or more |")
+    print("|---|---|---|---|")
+    for label, e in table.items():
+        print(f"| {label} | {e['episodes']} | {e['episodes'] / len(episodes):.2f} | {e['lifted']:.2f} |")
+    return {"bins": table, "episodes": [asdict(e) for e in episodes]}
+
+
+def policy_report(policy_path: Path, episodes: int, seed: int) -> dict[str, Any]:
+    """Run a policy's episodes and print its table; its JSON entry."""
+    run = [episode_of(*t) for t in policy_tracks(policy_path, episodes, seed)]
+    table = breakdown(run)
+    rate = sum(e.success for e in run) / len(run)
+    print(f"\n{policy_path}: success {rate:.3f} over {len(run)} episodes")
+    print("| target | episodes | success | failed: untouched | not lifted | lifted, missed |")
+    print("|---|---|---|---|---|---|")
+    for label, e in table.items():
+        shares = " | ".join(f"{e[k]:.2f}" for k in ("success", "untouched", "not lifted", "lifted, missed"))
+        print(f"| {label} | {e['episodes']} | {shares} |")
+    return {"success_rate": rate, "bins": table, "episodes": [asdict(e) for e in run]}
 
 
 def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument(
-        "sources", nargs="+", help="policy.pt files (herkit export) or run dirs; with --demos, demo sets"
-    )
-    parser.add_argument("--demos", action="store_true", help="the sources are demo sets: what their episodes show")
-    parser.add_argument("--episodes", type=int, default=200, help="episodes per policy")
-    parser.add_argument("--seed", type=int, default=7_000_000, help="first episode's reset seed")
-    parser.add_argument(
-        "--json",
-        type=Path,
-        default=None,
-        help="where to write the tables and every episode (added to the file if it has the same settings)",
-    )
-    args = parser.parse_args()
-
-    results: dict[str, Any] = {}
-    for source in args.sources:
-        if args.demos:
-            episodes = demo_episodes(source)
-            table = demo_table(episodes)
-            print(f"\n{source}: {len(episodes)} demo episodes")
-            print("| target | episodes | share | object lifted 2 cm or more |")
-            print("|---|---|---|---|")
-            for label, e in table.items():
-                print(f"| {label} | {e['episodes']} | {e['episodes'] / len(episodes):.2f} | {e['lifted']:.2f} |")
-            results[source] = {"bins": table, "episodes": [asdict(e) for e in episodes]}
-            continue
-        episodes = run_episodes(Path(source), args.episodes, args.seed)
-        table = breakdown(episodes)
-        rate = sum(e.success for e in episodes) / len(episodes)
-        print(f"\n{source}: success {rate:.3f} over {len(episodes)} episodes")
-        print("| target | episodes | success | failed: untouched | not lifted | lifted, missed |")
-        print("|---|---|---|---|---|---|")
-        for label, e in table.items():
-            shares = " | ".join(f"{e[k]:.2f}" for k in ("success", "untouched", "not lifted", "lifted, missed"))
-            print(f"| {label} | {e['episodes']} | {shares} |")
-        results[source] = {"success_rate": rate, "bins": table, "episodes": [asdict(e) for e in episodes]}
-    if args.json:
-        meta = {"demos": args.demos} if args.demos else {"seed": args.seed, "episodes": args.episodes}
-        save_json(args.json, meta, results)
-    return 0
+    return breakdown_main(__doc__, "the sources are demo sets: what their episodes show", demo_report, policy_report)
 
 
 if __name__ == "__main__":

@@ -19,7 +19,6 @@ more than along).
 
 from __future__ import annotations
 
-import argparse
 import math
 import sys
 from dataclasses import asdict, dataclass
@@ -28,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from herkit.lab.episode_tracks import demo_tracks, policy_tracks, save_json
+from herkit.lab.episode_tracks import breakdown_main, demo_tracks, policy_tracks
 
 # Target distances from the puck's start, in metres (the env draws 0 to about 0.85).
 DISTANCE_BINS = (0.0, 0.2, 0.4, 0.6, 1.0)
@@ -99,47 +98,33 @@ def breakdown(episodes: list[Episode]) -> dict[str, dict[str, float | int]]:
     return table
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument(
-        "sources", nargs="+", help="policy.pt files (herkit export) or run dirs; with --demos, demo sets"
-    )
-    parser.add_argument("--demos", action="store_true", help="the sources are demo sets: their target distances")
-    parser.add_argument("--episodes", type=int, default=200, help="episodes per policy")
-    parser.add_argument("--seed", type=int, default=7_000_000, help="first episode's reset seed")
-    parser.add_argument(
-        "--json",
-        type=Path,
-        default=None,
-        help="where to write the tables and every episode (added to the file if it has the same settings)",
-    )
-    args = parser.parse_args()
+def demo_report(source: str) -> dict[str, Any]:
+    """Print how many of a demo set's episodes have each target distance; its JSON entry."""
+    episodes = [episode_of(*t) for t in demo_tracks(source)]
+    counts = {label: len(rows) for label, rows in binned(episodes).items()}
+    print(f"\n{source}: {len(episodes)} demo episodes")
+    print("| target distance | episodes | share |")
+    print("|---|---|---|")
+    for label, n in counts.items():
+        print(f"| {label} | {n} | {n / max(len(episodes), 1):.2f} |")
+    return {"bins": counts, "episodes": [asdict(e) for e in episodes]}
 
-    results: dict[str, Any] = {}
-    for source in args.sources:
-        if args.demos:
-            episodes = [episode_of(*t) for t in demo_tracks(source)]
-            counts = {label: len(rows) for label, rows in binned(episodes).items()}
-            print(f"\n{source}: {len(episodes)} demo episodes")
-            print("| target distance | episodes | share |")
-            print("|---|---|---|")
-            for label, n in counts.items():
-                print(f"| {label} | {n} | {n / max(len(episodes), 1):.2f} |")
-            results[source] = {"bins": counts, "episodes": [asdict(e) for e in episodes]}
-            continue
-        episodes = [episode_of(*t) for t in policy_tracks(Path(source), args.episodes, args.seed)]
-        table = breakdown(episodes)
-        rate = sum(e.success for e in episodes) / len(episodes)
-        print(f"\n{source}: success {rate:.3f} over {len(episodes)} episodes")
-        print("| target distance | episodes | success | failed: untouched | fell off | short | long | wide |")
-        print("|---|---|---|---|---|---|---|---|")
-        for label, e in table.items():
-            print(f"| {label} | {e['episodes']} | " + " | ".join(f"{e[k]:.2f}" for k in OUTCOMES) + " |")
-        results[source] = {"success_rate": rate, "bins": table, "episodes": [asdict(e) for e in episodes]}
-    if args.json:
-        meta = {"demos": args.demos} if args.demos else {"seed": args.seed, "episodes": args.episodes}
-        save_json(args.json, meta, results)
-    return 0
+
+def policy_report(policy_path: Path, episodes: int, seed: int) -> dict[str, Any]:
+    """Run a policy's episodes and print its table; its JSON entry."""
+    run = [episode_of(*t) for t in policy_tracks(policy_path, episodes, seed)]
+    table = breakdown(run)
+    rate = sum(e.success for e in run) / len(run)
+    print(f"\n{policy_path}: success {rate:.3f} over {len(run)} episodes")
+    print("| target distance | episodes | success | failed: untouched | fell off | short | long | wide |")
+    print("|---|---|---|---|---|---|---|---|")
+    for label, e in table.items():
+        print(f"| {label} | {e['episodes']} | " + " | ".join(f"{e[k]:.2f}" for k in OUTCOMES) + " |")
+    return {"success_rate": rate, "bins": table, "episodes": [asdict(e) for e in run]}
+
+
+def main() -> int:
+    return breakdown_main(__doc__, "the sources are demo sets: their target distances", demo_report, policy_report)
 
 
 if __name__ == "__main__":
