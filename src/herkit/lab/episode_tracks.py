@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 from collections.abc import Callable, Iterator
+from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -57,6 +58,28 @@ def save_json(path: Path, meta: dict, results: dict) -> None:
         if {k: saved.get(k) for k in meta} == meta:
             results = {**saved.get("sources", {}), **results}
     path.write_text(json.dumps({**meta, "sources": dict(sorted(results.items()))}, indent=1))
+
+
+def policy_report(
+    policy_path: Path,
+    episodes: int,
+    seed: int,
+    summarise: Callable[..., Any],
+    breakdown: Callable[[list[Any]], dict[str, dict[str, Any]]],
+    bin_name: str,
+    outcomes: tuple[str, ...],
+) -> dict[str, Any]:
+    """Run a policy's episodes, each through ``summarise(track, goal, success)`` (a dataclass with a
+    ``success`` field), print ``breakdown``'s table of the ``outcomes`` shares per bin; its JSON entry."""
+    run = [summarise(*t) for t in policy_tracks(policy_path, episodes, seed)]
+    table = breakdown(run)
+    rate = sum(e.success for e in run) / len(run)
+    print(f"\n{policy_path}: success {rate:.3f} over {len(run)} episodes")
+    print(f"| {bin_name} | episodes | success | failed: " + " | ".join(outcomes[1:]) + " |")
+    print("|---" * (len(outcomes) + 2) + "|")
+    for label, e in table.items():
+        print(f"| {label} | {e['episodes']} | " + " | ".join(f"{e[k]:.2f}" for k in outcomes) + " |")
+    return {"success_rate": rate, "bins": table, "episodes": [asdict(e) for e in run]}
 
 
 def breakdown_main(

@@ -27,12 +27,14 @@ from typing import Any
 
 import numpy as np
 
-from herkit.lab.episode_tracks import breakdown_main, demo_tracks, policy_tracks
+from herkit.lab import episode_tracks
+from herkit.lab.episode_tracks import breakdown_main, demo_tracks
 
 # Target heights above the object's resting height, in metres: on the table, low, middle, high.
 HEIGHT_BINS = (0.0, 0.01, 0.10, 0.25, 0.46)
 MOVED = 0.01  # the object counts as touched once it is this far from where it started
 LIFTED = 0.02  # ... and as lifted once it is this far above its start
+OUTCOMES = ("success", "untouched", "not lifted", "lifted, missed")
 
 
 @dataclass(frozen=True)
@@ -84,7 +86,7 @@ def breakdown(episodes: list[Episode]) -> dict[str, dict[str, float | int]]:
     for label, rows in binned(episodes).items():
         n = len(rows)
         entry: dict[str, float | int] = {"episodes": n}
-        for outcome in ("success", "untouched", "not lifted", "lifted, missed"):
+        for outcome in OUTCOMES:
             entry[outcome] = sum(e.outcome == outcome for e in rows) / n if n else float("nan")
         table[label] = entry
     return table
@@ -120,16 +122,15 @@ def demo_report(source: str) -> dict[str, Any]:
 
 def policy_report(policy_path: Path, episodes: int, seed: int) -> dict[str, Any]:
     """Run a policy's episodes and print its table; its JSON entry."""
-    run = [episode_of(*t) for t in policy_tracks(policy_path, episodes, seed)]
-    table = breakdown(run)
-    rate = sum(e.success for e in run) / len(run)
-    print(f"\n{policy_path}: success {rate:.3f} over {len(run)} episodes")
-    print("| target | episodes | success | failed: untouched | not lifted | lifted, missed |")
-    print("|---|---|---|---|---|---|")
-    for label, e in table.items():
-        shares = " | ".join(f"{e[k]:.2f}" for k in ("success", "untouched", "not lifted", "lifted, missed"))
-        print(f"| {label} | {e['episodes']} | {shares} |")
-    return {"success_rate": rate, "bins": table, "episodes": [asdict(e) for e in run]}
+    return episode_tracks.policy_report(
+        policy_path,
+        episodes,
+        seed,
+        episode_of,
+        breakdown,
+        "target",
+        OUTCOMES,
+    )
 
 
 def main() -> int:

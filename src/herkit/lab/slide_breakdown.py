@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from herkit.lab.episode_tracks import breakdown_main, demo_tracks, policy_tracks
+from herkit.lab import episode_tracks
+from herkit.lab.episode_tracks import breakdown_main, demo_tracks
 
 # Target distances from the puck's start, in metres (the env draws 0 to about 0.85).
 DISTANCE_BINS = (0.0, 0.2, 0.4, 0.6, 1.0)
@@ -112,15 +113,7 @@ def demo_report(source: str) -> dict[str, Any]:
 
 def policy_report(policy_path: Path, episodes: int, seed: int) -> dict[str, Any]:
     """Run a policy's episodes and print its table; its JSON entry."""
-    run = [episode_of(*t) for t in policy_tracks(policy_path, episodes, seed)]
-    table = breakdown(run)
-    rate = sum(e.success for e in run) / len(run)
-    print(f"\n{policy_path}: success {rate:.3f} over {len(run)} episodes")
-    print("| target distance | episodes | success | failed: untouched | fell off | short | long | wide |")
-    print("|---|---|---|---|---|---|---|---|")
-    for label, e in table.items():
-        print(f"| {label} | {e['episodes']} | " + " | ".join(f"{e[k]:.2f}" for k in OUTCOMES) + " |")
-    return {"success_rate": rate, "bins": table, "episodes": [asdict(e) for e in run]}
+    return episode_tracks.policy_report(policy_path, episodes, seed, episode_of, breakdown, "target distance", OUTCOMES)
 
 
 def main() -> int:
