@@ -246,8 +246,8 @@ def plot(result: dict[str, Any], out: Path, env_id: str | None = None) -> Any:
                 by_steps.plot([x / 1e6 for x in e["env_steps"]], e["curve"], **style)
     if env_id in PUBLISHED_0_9:
         steps, label = PUBLISHED_0_9[env_id]
-        by_steps.plot([steps / 1e6], [0.9], marker="*", ms=14, color="black", ls="none", label=label)
-        by_steps.legend(loc="lower right")
+        (star,) = by_steps.plot([steps / 1e6], [0.9], marker="*", ms=14, color="black", ls="none", label=label)
+        by_steps.legend(handles=[star], loc="lower right")  # the variants' colours: the left panel's legend
     for ax, xlabel in ((by_wall, "wall time (min)"), (by_steps, "env steps (millions)")):
         ax.axhline(0.9, color="grey", lw=0.8, ls="--")
         ax.set_xlabel(xlabel)
