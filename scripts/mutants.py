@@ -147,6 +147,12 @@ MUTANTS: list[tuple[str, str, str, str]] = [
      "reached.argmax(axis=1) + 1", "n - reached[:, ::-1].argmax(axis=1)"),
     ("the window's terminal flag the one-step transition's", "data/batches.py",
      "terminal=put(w.terminal),", "terminal=put(tr.terminal),"),
+    ("energy prioritisation counting the object's energy losses, not only its gains", "data/priority.py",
+     "gain = np.clip(energy - before, 0.0, clip)", "gain = np.minimum(energy - before, clip)"),
+    ("potential energy from the absolute height, not the height above the episode's start", "data/priority.py",
+     "GRAVITY * (pos[:, 2] - start[:, 2])", "GRAVITY * pos[:, 2]"),
+    ("--prioritization energy drawing episodes uniformly", "data/replay.py",
+     "weights = self.episode_weights(priority)", "weights = None"),
 ]  # fmt: skip
 
 

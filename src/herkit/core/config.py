@@ -134,6 +134,22 @@ class HerConfig:
         choices=("lambda", "last"),
     )
     n_step_lambda: float = _f(0.7, "n_step_mix = lambda: the weight's base (MHER's 0.7; 1: all alike)", range=UNIT)
+    prioritization: str = _f(
+        "none",
+        "which stored episodes replay draws: none (uniformly, Baselines) | energy (in proportion to the work "
+        "done on the object, read off the achieved goals' positions: EBP, Zhao and Tresp 2018)",
+        choices=("none", "energy"),
+    )
+    energy_clip: float = _f(
+        0.5,
+        "prioritization = energy: a step's energy gain is clipped to [0, this] (EBP's PickAndPlace value)",
+        range=POSITIVE,
+    )
+    energy_temperature: float = _f(
+        1.0,
+        "prioritization = energy: an episode's weight is energy^(1 / (this + 0.01)) (EBP's default 1)",
+        range=POSITIVE,
+    )
 
     @property
     def replay_prob(self) -> float:

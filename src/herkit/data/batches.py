@@ -13,10 +13,11 @@ import torch
 from herkit.agents.base import TensorBatch, TensorWindow
 from herkit.agents.losses import n_step_weights
 from herkit.agents.normalizer import InputNormalizer, Reduce
-from herkit.core.config import HerConfig
+from herkit.core.config import ConfigError, HerConfig
 from herkit.core.errors import TrainingError
 from herkit.core.spec import RewardFn
 from herkit.data.her import Transitions, as_rows, concat_transitions, sample_transitions
+from herkit.data.priority import EnergyPriority
 from herkit.data.replay import ReplayBuffer
 
 
@@ -48,6 +49,14 @@ class BatchSampler:
         self.demo_prob = her.replay_prob if demo_her else 0.0
         self.reduce = reduce
         self.n_step_weights = n_step_weights(her.n_step, her.n_step_mix, her.n_step_lambda).to(device)
+        self.priority = None
+        if her.prioritization == "energy":
+            if buffer.spec.goal_dim < 3:
+                raise ConfigError(
+                    f"prioritization energy reads the object's 3-D position from the achieved goal; "
+                    f"{buffer.spec.env_id}'s goal has {buffer.spec.goal_dim} values"
+                )
+            self.priority = EnergyPriority(her.energy_clip, her.energy_temperature)
 
     def store(self, episodes: Mapping[str, np.ndarray]) -> None:
         """Add new episodes to the replay buffer and the normaliser."""
@@ -68,7 +77,7 @@ class BatchSampler:
         """Replay rows, then the demo rows, and the ``is_demo`` mask (None without demos)."""
         h, n_demo = self.her, self.demo_rows
         replay = self.buffer.sample(
-            self.rows - n_demo, h.replay_strategy, h.replay_prob, self.reward_fn, self.rng, h.n_step
+            self.rows - n_demo, h.replay_strategy, h.replay_prob, self.reward_fn, self.rng, h.n_step, self.priority
         )
         if self.demo_buffer is None:
             return replay, None

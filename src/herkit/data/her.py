@@ -142,8 +142,11 @@ def sample_transitions(
     rng: np.random.Generator,
     success_reward: float | None = None,
     n_step: int = 1,
+    weights: np.ndarray | None = None,
 ) -> Transitions:
-    """Sample ``batch_size`` transitions uniformly from the stored episodes' transitions.
+    """Sample ``batch_size`` transitions uniformly from the stored episodes' transitions (or, with
+    ``weights``, an episode drawn with those probabilities and a step uniformly within it:
+    :mod:`herkit.data.priority`).
 
     With probability ``replay_prob`` a transition's goal is replaced by an achieved
     goal of the same episode chosen by ``strategy`` (``futureactual``: half of them by
@@ -163,7 +166,7 @@ def sample_transitions(
     if n <= 0:
         raise ValueError("cannot sample from an empty buffer")
     fixed = episodes.full_length
-    ep, t = _draw(episodes, batch_size, rng, fixed)
+    ep, t = _draw(episodes, batch_size, rng, fixed, weights)
     length: int | np.ndarray = episodes.horizon if fixed else episodes.lengths[ep]
     row = episodes.starts[ep] + t
     goal = episodes.desired_goal[row]
@@ -253,10 +256,14 @@ def _terminal(
 
 
 def _draw(
-    episodes: EpisodeRows, batch_size: int, rng: np.random.Generator, fixed: bool
+    episodes: EpisodeRows, batch_size: int, rng: np.random.Generator, fixed: bool, weights: np.ndarray | None = None
 ) -> tuple[np.ndarray, np.ndarray]:
     """(episode, t) of uniformly drawn transitions. Fixed length: an episode, then a step, as Baselines;
-    else a transition among all stored ones, so that long episodes are drawn as often as their steps."""
+    else a transition among all stored ones, so that long episodes are drawn as often as their steps.
+    With ``weights`` (per episode, summing to 1): an episode by its weight, then a step within it."""
+    if weights is not None:
+        ep = rng.choice(episodes.n_episodes, size=batch_size, p=weights)
+        return ep, (rng.random(batch_size) * episodes.lengths[ep]).astype(np.int64)
     if fixed:
         return rng.integers(0, episodes.n_episodes, size=batch_size), rng.integers(0, episodes.horizon, size=batch_size)
     ends = episodes.ends

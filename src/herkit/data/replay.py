@@ -20,6 +20,7 @@ import numpy as np
 from herkit.core.spec import EnvSpec, RewardFn
 from herkit.data.episodes import EPISODE_KEYS, episode_shapes
 from herkit.data.her import EpisodeRows, Transitions, sample_transitions
+from herkit.data.priority import EnergyPriority, energy_weights, trajectory_energy
 
 
 class ReplayBuffer:
@@ -48,6 +49,7 @@ class ReplayBuffer:
         self.write_row = 0  # where the next episode's rows go (fifo)
         self.n_transitions_stored = 0  # total ever stored, for logging
         self._view: EpisodeRows | None = None
+        self._weights: tuple[EnergyPriority, np.ndarray | None] | None = None  # of the view, per setting
 
     def __len__(self) -> int:
         return self.n_stored
@@ -116,7 +118,7 @@ class ReplayBuffer:
                 self.data[key][s : s + rows - 1] = episodes[key][i, : rows - 1]
             self.length[slot], self.terminated[slot] = lengths[i], terminated[i]
         self.n_transitions_stored += int(lengths[keep].sum())
-        self._view = None
+        self._view, self._weights = None, None
 
     def _append_slot(self, rows: int) -> int:
         """A fresh slot with ``rows`` rows at the write position, evicting the oldest episodes in the way."""
@@ -160,10 +162,25 @@ class ReplayBuffer:
         reward_fn: RewardFn,
         rng: np.random.Generator,
         n_step: int = 1,
+        priority: EnergyPriority | None = None,
     ) -> Transitions:
+        """``priority``: draw episodes by their trajectory energy (:mod:`herkit.data.priority`)."""
         # the reward of a reached goal marks relabelled terminals, in an env that ends episodes on success
         success = self.spec.reward_range[1] if self.spec.ends_on_success else None
-        return sample_transitions(self.episodes(), batch_size, strategy, replay_prob, reward_fn, rng, success, n_step)
+        weights = self.episode_weights(priority)
+        return sample_transitions(
+            self.episodes(), batch_size, strategy, replay_prob, reward_fn, rng, success, n_step, weights
+        )
+
+    def episode_weights(self, priority: EnergyPriority | None) -> np.ndarray | None:
+        """The live episodes' draw probabilities under ``priority`` (None: uniform), computed once per
+        stored batch of episodes (from the rows, so a restored buffer gets the same ones)."""
+        if priority is None:
+            return None
+        if self._weights is None or self._weights[0] != priority:
+            energy = trajectory_energy(self.episodes(), priority.clip, priority.dt)
+            self._weights = (priority, energy_weights(energy, priority.temperature))
+        return self._weights[1]
 
     def state_arrays(self) -> dict[str, np.ndarray]:
         """The stored rows, the slot table and the counters, as plain arrays (np.savez, no pickle)."""
@@ -191,7 +208,7 @@ class ReplayBuffer:
         self.length = np.array(arrays["slot_length"], np.int64)
         self.terminated = np.array(arrays["slot_terminated"], bool)
         self.n_stored, self.first, self.write_row, self.n_transitions_stored = n_stored, first, write_row, total
-        self._view = None
+        self._view, self._weights = None, None
 
 
 def _from_episode_major(arrays: Mapping[str, np.ndarray], spec: EnvSpec, capacity: int) -> dict[str, np.ndarray]:
