@@ -129,5 +129,6 @@ def test_an_energy_prioritised_run_records_and_keeps_its_setting(tmp_path, capsy
     saved = json.loads((run / "config.json").read_text())["config"]["her"]
     assert saved["prioritization"] == "energy" and saved["energy_clip"] == 0.3 and saved["energy_temperature"] == 1.0
     assert len((run / "progress.csv").read_text().splitlines()) == 3
-    shown = run_herkit("train", "--env", "FetchPush-v4", "--prioritization", "energy", "--print-config")
-    assert 'prioritization = "energy"' in shown.stdout and "Zhao and Tresp" in shown.stdout
+    assert main(["train", "--env", "FetchPush-v4", "--prioritization", "energy", "--print-config"]) == 0
+    shown = capsys.readouterr().out
+    assert 'prioritization = "energy"' in shown and "Zhao and Tresp" in shown
