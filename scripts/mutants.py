@@ -153,6 +153,8 @@ MUTANTS: list[tuple[str, str, str, str]] = [
      "GRAVITY * (pos[:, 2] - start[:, 2])", "GRAVITY * pos[:, 2]"),
     ("--prioritization energy drawing episodes uniformly", "data/replay.py",
      "weights = self.episode_weights(priority)", "weights = None"),
+    ("an energy-drawn episode's step drawn over the time limit, not the episode's own length", "data/her.py",
+     "(rng.random(batch_size) * episodes.lengths[ep])", "(rng.random(batch_size) * episodes.horizon)"),
 ]  # fmt: skip
 
 

@@ -14,6 +14,7 @@ from herkit.data.batches import BatchSampler
 from herkit.data.her import EpisodeRows
 from herkit.data.priority import EnergyPriority, energy_weights, trajectory_energy
 from herkit.data.replay import ReplayBuffer
+from herkit.lab.bitwise import progress
 from tests.conftest import QUICK, run_herkit, toy_reward
 
 G = 9.81
@@ -40,6 +41,14 @@ def test_the_energy_of_an_episode_is_the_sum_of_its_clipped_gains_in_potential_a
     energy = trajectory_energy(two_episodes(), clip=10.0)
     assert energy.tolist() == pytest.approx([0.5, G * 0.1 + 0.5 * 2.5**2], rel=1e-4)
     assert trajectory_energy(two_episodes(), clip=0.3).tolist() == pytest.approx([0.3, 0.3])  # each gain clipped
+    # A rises 1 cm, rests, rises 1 cm more: E = 0.129, 0.098, 0.227; two gains of 0.129 each, both under a
+    # clip of 0.2 though their sum is not (a clip of the total, or of the level E_t, would give 0.2 or 0.231)
+    rows = two_episodes()
+    ag = rows.achieved_goal.copy()
+    ag[5:9, :3] = [[0, 0, 0], [0, 0, 0.01], [0, 0, 0.01], [0, 0, 0.02]]
+    twice = EpisodeRows(rows.obs, ag, rows.desired_goal, rows.action, rows.starts, rows.lengths, rows.terminated, 3)
+    rise = G * 0.01 + 0.5 * (0.01 / 0.04) ** 2
+    assert trajectory_energy(twice, clip=0.2)[0] == pytest.approx(2 * rise, rel=1e-4) and 2 * rise > 0.2 > rise
     # half the velocities: A's E_1 = 0.125 and E_2 = 0.1962 + 0.03125 is now a gain too (0.102)
     slower = trajectory_energy(two_episodes(), clip=10.0, dt=0.08)
     assert slower.tolist() == pytest.approx([G * 0.02 + 0.5 * 0.25**2, G * 0.1 + 0.5 * 1.25**2], rel=1e-4)
@@ -62,7 +71,7 @@ def test_draw_probabilities_follow_energy_to_the_temperature_and_a_motionless_bu
     assert energy_weights(np.zeros(4), 1.0) is None
 
 
-def store_moving(buffer: ReplayBuffer, speeds: list[float]) -> None:
+def store_moving(buffer: ReplayBuffer, speeds: list[float], lengths: list[int] | None = None) -> None:
     """Episodes of T = 5 whose object moves along x at ``speeds`` (x 0.04 m a step per 1 m/s)."""
     n, horizon = len(speeds), buffer.spec.horizon
     ag = np.zeros((n, horizon + 1, 3), np.float32)
@@ -73,6 +82,8 @@ def store_moving(buffer: ReplayBuffer, speeds: list[float]) -> None:
         "desired_goal": np.full((n, horizon, 3), 9.0, np.float32),
         "action": np.zeros((n, horizon, 2), np.float32),
     }
+    if lengths is not None:
+        episodes = {**episodes, "lengths": np.asarray(lengths), "terminated": np.ones(n, bool)}
     buffer.store(episodes, np.random.default_rng(0))
 
 
@@ -98,6 +109,23 @@ def test_the_buffer_draws_episodes_by_energy_and_steps_uniformly_within_them():
     restored = ReplayBuffer(spec, 100)
     restored.load_state_arrays(buffer.state_arrays())
     assert restored.episode_weights(priority).tolist() == buffer.episode_weights(priority).tolist()
+    before = ReplayBuffer(spec, 100)
+    store_moving(before, [0.0, 1.0, 2.0])
+    buffer.load_state_arrays(before.state_arrays())  # the same buffer, an older snapshot: no stale weights
+    assert buffer.episode_weights(priority).tolist() == pytest.approx(expected.tolist())
+
+
+def test_a_step_is_drawn_within_the_drawn_episode_s_own_length():
+    spec = EnvSpec("Toy-v0", obs_dim=2, goal_dim=3, action_dim=2, max_action=1.0, horizon=5)
+    buffer = ReplayBuffer(spec, 100)
+    store_moving(buffer, [1.0, 1.0, 0.0], lengths=[2, 5, 5])  # equal energy (one gain at step 1)
+    priority = EnergyPriority(clip=10.0, temperature=1.0)
+    tr = buffer.sample(20_000, "future", 0.8, toy_reward, np.random.default_rng(2), priority=priority)
+    lengths = np.array([2, 5, 5])
+    assert (tr.t < lengths[tr.episode]).all() and set(np.unique(tr.episode)) == {0, 1}
+    short = tr.t[tr.episode == 0]
+    assert (short == 0).mean() == pytest.approx(0.5, abs=0.02)  # uniform over its 2 steps
+    assert (tr.episode == 0).mean() == pytest.approx(0.5, abs=0.02)  # by energy, not by length
 
 
 def test_the_batch_sampler_passes_the_setting_and_refuses_a_goal_without_a_position():
@@ -129,6 +157,9 @@ def test_an_energy_prioritised_run_records_and_keeps_its_setting(tmp_path, capsy
     saved = json.loads((run / "config.json").read_text())["config"]["her"]
     assert saved["prioritization"] == "energy" and saved["energy_clip"] == 0.3 and saved["energy_temperature"] == 1.0
     assert len((run / "progress.csv").read_text().splitlines()) == 3
+    straight = tmp_path / "straight"  # the same two epochs uninterrupted: the resumed run is exact
+    assert run_herkit("train", *QUICK, "--epochs", "2", *args, "--out", str(straight)).returncode == 0
+    assert progress(run) == progress(straight)
     assert main(["train", "--env", "FetchPush-v4", "--prioritization", "energy", "--print-config"]) == 0
     shown = capsys.readouterr().out
     assert 'prioritization = "energy"' in shown and "Zhao and Tresp" in shown

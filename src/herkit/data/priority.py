@@ -1,19 +1,24 @@
 """Energy-based prioritisation of stored episodes (EBP; Zhao and Tresp 2018, "Energy-Based Hindsight
 Experience Prioritization"), off by default (``--prioritization energy``).
 
-An episode's trajectory energy is the work done on the object it moves, read off its achieved goals
-(the object's position: the goal's first three values, the third the height). With E_t the
-object's potential energy above its start plus its kinetic energy at step t (unit mass, g = 9.81,
-velocity from one step's move over the env's step time ``dt``, 0.04 s on the Fetch tasks), and
-E_0 = 0, each step's energy gain is clipped to [0, ``clip``] and summed over the episode. Episodes are
-then drawn with probability proportional to energy^(1 / (temperature + 0.01)) and a step uniformly
-within the drawn episode; the 0.01 is the authors' (their code's ``rank_method none``, which
-their README's commands use; clip 0.5 is what it gives for FetchPickAndPlace).
+An episode's trajectory energy is the work done on the object it moves, read off its achieved goals:
+their first three values are taken as the object's position, the third its height (as on the Fetch
+tasks; herkit cannot check that another env's goal means that). With E_t the object's potential
+energy above its start plus its kinetic energy at step t (unit mass, g = 9.81, velocity from one
+step's move over ``dt``, fixed at the Fetch tasks' 0.04 s, so ``clip`` is in those units on any env),
+and E_0 = 0, each step's energy gain is clipped to [0, ``clip``] and summed over the episode.
+Episodes are then drawn with probability proportional to energy^(1 / (temperature + 0.01)) and a
+step uniformly within the drawn episode's own length; the 0.01 is the authors' (their code's
+``rank_method none``, the default their README's commands use; clip 0.5 is their PickAndPlace value,
+their command line's default being 999).
 
-Where we differ: their code has no answer for a buffer in which no episode moved the object (the
-weights divide by zero); herkit draws uniformly then. Their rotational term for the Shadow hand's
-quaternion goals is not implemented: only the position's energy counts. An episode the object never
-left has energy 0 and is never drawn while any episode has energy.
+Where we differ from their code: a buffer in which no episode moved the object draws uniformly (their
+weights divide by zero); the rotational term for the Shadow hand's quaternion goals, the energy terms'
+weights and the rank methods are not offered; the temperature must be > 0. Only the replay buffer is
+prioritised: demo rows, futureactual's real goals of other episodes and the normaliser's updates are
+drawn uniformly, as before. On an env whose episodes end early, the uniform draw picks a transition
+among all stored ones, the energy draw an episode first (as EBP does). An episode in which the
+object never moved has energy 0 (or, with contact jitter, nearly 0) and is (almost) never drawn.
 """
 
 from __future__ import annotations
