@@ -86,11 +86,15 @@ def breakdown_main(
     description: str,
     demos_help: str,
     demo_report: Callable[[str], dict[str, Any]],
-    policy_report: Callable[[Path, int, int], dict[str, Any]],
+    summarise: Callable[..., Any],
+    breakdown: Callable[[list[Any]], dict[str, dict[str, Any]]],
+    bin_name: str,
+    outcomes: tuple[str, ...],
 ) -> int:
-    """The breakdown scripts' command line: each source through ``policy_report(path, episodes, seed)``,
-    or with ``--demos`` through ``demo_report(source)`` (each prints its table and returns its JSON
-    entry), then the entries into ``--json``."""
+    """The breakdown scripts' command line: each policy source through :func:`policy_report` (with
+    ``summarise``, ``breakdown``, ``bin_name`` and ``outcomes``), or with ``--demos`` each source
+    through ``demo_report(source)`` (each prints its table and returns its JSON entry), then the
+    entries into ``--json``."""
     parser = argparse.ArgumentParser(description=description, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument(
         "sources", nargs="+", help="policy.pt files (herkit export) or run dirs; with --demos, demo sets"
@@ -106,7 +110,9 @@ def breakdown_main(
     )
     args = parser.parse_args()
     results = {
-        source: demo_report(source) if args.demos else policy_report(Path(source), args.episodes, args.seed)
+        source: demo_report(source)
+        if args.demos
+        else policy_report(Path(source), args.episodes, args.seed, summarise, breakdown, bin_name, outcomes)
         for source in args.sources
     }
     if args.json:

@@ -22,12 +22,10 @@ from __future__ import annotations
 import math
 import sys
 from dataclasses import asdict, dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from herkit.lab import episode_tracks
 from herkit.lab.episode_tracks import breakdown_main, demo_tracks
 
 # Target heights above the object's resting height, in metres: on the table, low, middle, high.
@@ -120,21 +118,9 @@ def demo_report(source: str) -> dict[str, Any]:
     return {"bins": table, "episodes": [asdict(e) for e in episodes]}
 
 
-def policy_report(policy_path: Path, episodes: int, seed: int) -> dict[str, Any]:
-    """Run a policy's episodes and print its table; its JSON entry."""
-    return episode_tracks.policy_report(
-        policy_path,
-        episodes,
-        seed,
-        episode_of,
-        breakdown,
-        "target",
-        OUTCOMES,
-    )
-
-
 def main() -> int:
-    return breakdown_main(__doc__, "the sources are demo sets: what their episodes show", demo_report, policy_report)
+    demos_help = "the sources are demo sets: what their episodes show"
+    return breakdown_main(__doc__, demos_help, demo_report, episode_of, breakdown, "target", OUTCOMES)
 
 
 if __name__ == "__main__":
