@@ -155,6 +155,10 @@ MUTANTS: list[tuple[str, str, str, str]] = [
      "weights = self.episode_weights(priority)", "weights = None"),
     ("an energy-drawn episode's step drawn over the time limit, not the episode's own length", "data/her.py",
      "(rng.random(batch_size) * episodes.lengths[ep])", "(rng.random(batch_size) * episodes.horizon)"),
+    ("a slot written again keeping its old episode's energy", "data/replay.py",
+     "            self._energy[slot] = np.nan\n", ""),
+    ("the kept energies not reordered with the slots when the slot table grows", "data/replay.py",
+     "np.concatenate([self._energy[order], ", "np.concatenate([self._energy, "),
 ]  # fmt: skip
 
 

@@ -115,6 +115,33 @@ def test_the_buffer_draws_episodes_by_energy_and_steps_uniformly_within_them():
     assert buffer.episode_weights(priority).tolist() == pytest.approx(expected.tolist())
 
 
+def test_energies_kept_per_episode_match_a_full_recompute_as_the_ring_wraps_grows_and_overwrites():
+    # each episode's energy is computed once and kept with its slot: a slot written again (fifo wrap,
+    # random overwrite), the slot table growing for short episodes, a restore or another clip must
+    # each give exactly the weights of computing every live episode afresh
+    spec = EnvSpec("Toy-v0", obs_dim=2, goal_dim=3, action_dim=2, max_action=1.0, horizon=5)
+    rng = np.random.default_rng(3)
+    # full first, then short ones: the slot table grows while its oldest live slot is not slot 0
+    short_lengths = [[5, 5], [5, 5], [1, 1], [2, 1], [1, 2], [3, 1], [1, 1], [4, 2], [1, 1]]
+    for overwrite, short in (("fifo", False), ("fifo", True), ("random", False)):
+        buffer = ReplayBuffer(spec, 20, overwrite=overwrite)  # 4 full episodes' rows
+        for step in range(9):
+            speeds = rng.uniform(0.0, 3.0, size=2).tolist()
+            lengths = short_lengths[step] if short else None
+            store_moving(buffer, speeds, lengths)
+            priority = EnergyPriority(clip=10.0, temperature=1.0)
+            fresh = energy_weights(trajectory_energy(buffer.episodes(), 10.0), 1.0)
+            assert buffer.episode_weights(priority).tolist() == fresh.tolist(), (overwrite, short, step)
+        grew = buffer.n_slots > 4
+        assert grew == short, "the short episodes must outgrow the slot table, the full ones not"
+        priority = EnergyPriority(clip=0.7, temperature=1.0)
+        fresh = energy_weights(trajectory_energy(buffer.episodes(), 0.7), 1.0)
+        assert buffer.episode_weights(priority).tolist() == fresh.tolist()
+        restored = ReplayBuffer(spec, 20, overwrite=overwrite)
+        restored.load_state_arrays(buffer.state_arrays())
+        assert restored.episode_weights(priority).tolist() == buffer.episode_weights(priority).tolist()
+
+
 def test_a_step_is_drawn_within_the_drawn_episode_s_own_length():
     spec = EnvSpec("Toy-v0", obs_dim=2, goal_dim=3, action_dim=2, max_action=1.0, horizon=5)
     buffer = ReplayBuffer(spec, 100)

@@ -50,6 +50,10 @@ class ReplayBuffer:
         self.n_transitions_stored = 0  # total ever stored, for logging
         self._view: EpisodeRows | None = None
         self._weights: tuple[EnergyPriority, np.ndarray | None] | None = None  # of the view, per setting
+        # each slot's trajectory energy under _energy_of's (clip, dt), NaN until computed: an episode's
+        # energy is computed once, when first drawn from, not again each time the buffer changes
+        self._energy = np.full(n_slots, np.nan)
+        self._energy_of: tuple[float, float] | None = None
 
     def __len__(self) -> int:
         return self.n_stored
@@ -117,6 +121,7 @@ class ReplayBuffer:
             for key in ("desired_goal", "action"):
                 self.data[key][s : s + rows - 1] = episodes[key][i, : rows - 1]
             self.length[slot], self.terminated[slot] = lengths[i], terminated[i]
+            self._energy[slot] = np.nan
         self.n_transitions_stored += int(lengths[keep].sum())
         self._view, self._weights = None, None
 
@@ -152,6 +157,7 @@ class ReplayBuffer:
         self.start = np.concatenate([self.start[order], np.zeros(extra, np.int64)])
         self.length = np.concatenate([self.length[order], np.zeros(extra, np.int64)])
         self.terminated = np.concatenate([self.terminated[order], np.zeros(extra, bool)])
+        self._energy = np.concatenate([self._energy[order], np.full(extra, np.nan)])
         self.first = 0
 
     def sample(
@@ -174,12 +180,22 @@ class ReplayBuffer:
 
     def episode_weights(self, priority: EnergyPriority | None) -> np.ndarray | None:
         """The live episodes' draw probabilities under ``priority`` (None: uniform), computed once per
-        stored batch of episodes (from the rows, so a restored buffer gets the same ones)."""
+        stored batch of episodes, from energies computed once per episode (from the rows, so a restored
+        buffer gets the same ones)."""
         if priority is None:
             return None
         if self._weights is None or self._weights[0] != priority:
-            energy = trajectory_energy(self.episodes(), priority.clip, priority.dt)
-            self._weights = (priority, energy_weights(energy, priority.temperature))
+            if self._energy_of != (priority.clip, priority.dt):
+                self._energy[:] = np.nan
+                self._energy_of = (priority.clip, priority.dt)
+            slots = self._live_slots()
+            new = slots[np.isnan(self._energy[slots])]
+            if new.size:
+                rows = self.episodes()
+                fresh = EpisodeRows(rows.obs, rows.achieved_goal, rows.desired_goal, rows.action,
+                                    self.start[new], self.length[new], self.terminated[new], rows.horizon)  # fmt: skip
+                self._energy[new] = trajectory_energy(fresh, priority.clip, priority.dt)
+            self._weights = (priority, energy_weights(self._energy[slots], priority.temperature))
         return self._weights[1]
 
     def state_arrays(self) -> dict[str, np.ndarray]:
@@ -209,6 +225,7 @@ class ReplayBuffer:
         self.terminated = np.array(arrays["slot_terminated"], bool)
         self.n_stored, self.first, self.write_row, self.n_transitions_stored = n_stored, first, write_row, total
         self._view, self._weights = None, None
+        self._energy = np.full(self.n_slots, np.nan)
 
 
 def _from_episode_major(arrays: Mapping[str, np.ndarray], spec: EnvSpec, capacity: int) -> dict[str, np.ndarray]:
