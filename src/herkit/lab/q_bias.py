@@ -1,0 +1,143 @@
+"""How far a run's critic is from the returns its own policy gets: Q(s, pi(s)) against the discounted
+return that followed, over deterministic episodes (``scripts/q_bias.py``).
+
+Issue 31's second hypothesis says TD3's twin minimum makes its critic pessimistic under clipped
+sparse targets. A lower mean Q alone does not show that (a worse policy has a lower true value); the
+bias against the returns the policy really got does. Each step's return is the discounted sum of the
+episode's rewards from that step on, continued past the time limit with the last reward kept (the
+critic's targets bootstrap past it: no terminal at the time limit, as in Baselines), so a policy that
+holds the block at the goal at the end is worth 0 from then on and one that does not -1/(1 - gamma).
+Steps are grouped by their episode's outcome and by whether the object is lifted 2 cm or more
+above where it started (PickAndPlace's hard phase).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+LIFTED = 0.02  # the object counts as lifted this far above its start (as pnp_breakdown)
+
+
+def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
+    """Each step's discounted return over one episode's rewards (T,), the last reward kept forever
+    after the time limit: G_t = r_t + gamma G_{t+1}, with G_T = r_{T-1} / (1 - gamma)."""
+    rewards = np.asarray(rewards, np.float64)
+    out = np.empty_like(rewards)
+    g = rewards[-1] / (1.0 - gamma)
+    for t in range(len(rewards) - 1, -1, -1):
+        g = rewards[t] + gamma * g
+        out[t] = g
+    return out
+
+
+def critic_values(critic: torch.nn.Module, inputs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """Each critic's value of (inputs, actions), shape (n_critics, steps); a distributional critic's
+    (TQC's) is the mean of its quantiles."""
+    with torch.no_grad():
+        q = critic(torch.as_tensor(inputs), torch.as_tensor(actions)).float()
+    if q.dim() == 3:
+        q = q.mean(dim=-1)
+    return q.numpy().astype(np.float64)
+
+
+def summarise(q: np.ndarray, returns: np.ndarray, groups: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Per group of steps (a boolean mask each): steps, the mean return, each critic's mean Q, the
+    minimum's, and the bias of Q1 and of the minimum against the return."""
+    out: dict[str, Any] = {}
+    low = q.min(axis=0)
+    for name, mask in groups.items():
+        if not mask.any():
+            out[name] = {"steps": 0}
+            continue
+        out[name] = {
+            "steps": int(mask.sum()),
+            "return": float(returns[mask].mean()),
+            "q": [float(x) for x in q[:, mask].mean(axis=1)],
+            "q_min": float(low[mask].mean()),
+            "bias_q1": float((q[0, mask] - returns[mask]).mean()),
+            "bias_min": float((low[mask] - returns[mask]).mean()),
+        }
+    return out
+
+
+def measure(run_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
+    """Roll ``episodes`` deterministic episodes of the run's latest checkpoint; Q against returns."""
+    from herkit.agents.base import make_learner
+    from herkit.agents.policy import Policy
+    from herkit.core.config import from_dict
+    from herkit.core.envs import make_env
+    from herkit.runtime import checkpoint
+    from herkit.runtime.rundir import RunDir
+
+    state = checkpoint.load(RunDir(run_dir).latest())
+    config = from_dict(state["config"])
+    policy = Policy.from_state_dict(state["policy"])
+    spec = policy.spec
+    learner = make_learner(spec, config.agent, torch.device("cpu"), seed=0)
+    learner.load_state_dict(state["learner"])
+    gamma = float(config.agent.gamma)
+    env = make_env(spec.env_id, spec.env_kwargs)
+    inputs, actions, returns, success, lifted, outcomes = [], [], [], [], [], []
+    try:
+        for i in range(episodes):
+            obs, _ = env.reset(seed=seed + i)
+            start_z = float(obs["achieved_goal"][2])
+            rewards, won = [], False
+            for _ in range(spec.horizon):
+                action = policy(obs)
+                inputs.append(policy.normalizer(obs["observation"][None], obs["desired_goal"][None])[0])
+                actions.append(action)
+                lifted.append(float(obs["achieved_goal"][2]) - start_z >= LIFTED)
+                obs, reward, terminated, truncated, info = env.step(action)
+                rewards.append(float(reward))
+                won = bool(info["is_success"])
+                if terminated or truncated:
+                    break
+            returns.append(discounted_returns(np.asarray(rewards), gamma))
+            success.extend([won] * len(rewards))
+            outcomes.append(won)
+    finally:
+        env.close()
+    q = critic_values(learner.critic, np.asarray(inputs, np.float32), np.asarray(actions, np.float32))
+    g = np.concatenate(returns)
+    in_won, up = np.asarray(success, bool), np.asarray(lifted, bool)
+    groups = {"all": np.ones_like(in_won), "successful episodes": in_won, "failed episodes": ~in_won,
+              "object lifted": up, "object not lifted": ~up}  # fmt: skip
+    return {
+        "algo": config.agent.algo,
+        "epoch": int(state["progress"]["epoch"]),
+        "episodes": episodes,
+        "success": float(np.mean(outcomes)),
+        "groups": summarise(q, g, groups),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("runs", nargs="+", type=Path, help="run directories (their checkpoints/latest.pt)")
+    parser.add_argument("--episodes", type=int, default=40)
+    parser.add_argument("--seed", type=int, default=123000, help="episode i uses seed SEED + i")
+    parser.add_argument("--json", type=Path, help="write the results here (a file's other runs are kept)")
+    args = parser.parse_args(argv)
+    results = {}
+    print("| run | algo, epoch | steps | success | group | steps | return | Q1 | min Q | bias Q1 | bias min Q |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for run in args.runs:
+        r = measure(run, args.episodes, args.seed)
+        results[str(run)] = r
+        for name, e in r["groups"].items():
+            if not e["steps"]:
+                continue
+            print(f"| {run} | {r['algo']}, {r['epoch']} | {r['episodes']} ep. | {r['success']:.2f} | {name} | "
+                  f"{e['steps']} | {e['return']:.2f} | {e['q'][0]:.2f} | {e['q_min']:.2f} | "
+                  f"{e['bias_q1']:+.2f} | {e['bias_min']:+.2f} |")  # fmt: skip
+    if args.json:
+        saved = json.loads(args.json.read_text()) if args.json.exists() else {}
+        args.json.write_text(json.dumps({**saved, **results}, indent=1) + "\n")
+    return 0
