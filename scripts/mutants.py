@@ -159,6 +159,8 @@ MUTANTS: list[tuple[str, str, str, str]] = [
      "            self._energy[slot] = np.nan\n", ""),
     ("the kept energies not reordered with the slots when the slot table grows", "data/replay.py",
      "np.concatenate([self._energy[order], ", "np.concatenate([self._energy, "),
+    ("a restored buffer keeping the energies of the episodes it held before", "data/replay.py",
+     "        self._energy = np.full(self.n_slots, np.nan)\n", ""),
 ]  # fmt: skip
 
 

@@ -134,12 +134,15 @@ def test_energies_kept_per_episode_match_a_full_recompute_as_the_ring_wraps_grow
             assert buffer.episode_weights(priority).tolist() == fresh.tolist(), (overwrite, short, step)
         grew = buffer.n_slots > 4
         assert grew == short, "the short episodes must outgrow the slot table, the full ones not"
+        # restored into a buffer that holds other episodes' energies already: none of them survive
+        used = ReplayBuffer(spec, 20, overwrite=overwrite)
+        store_moving(used, [2.5, 0.1, 1.7, 0.4])
+        used.episode_weights(priority)
+        used.load_state_arrays(buffer.state_arrays())
+        assert used.episode_weights(priority).tolist() == fresh.tolist()
         priority = EnergyPriority(clip=0.7, temperature=1.0)
         fresh = energy_weights(trajectory_energy(buffer.episodes(), 0.7), 1.0)
         assert buffer.episode_weights(priority).tolist() == fresh.tolist()
-        restored = ReplayBuffer(spec, 20, overwrite=overwrite)
-        restored.load_state_arrays(buffer.state_arrays())
-        assert restored.episode_weights(priority).tolist() == buffer.episode_weights(priority).tolist()
 
 
 def test_a_step_is_drawn_within_the_drawn_episode_s_own_length():

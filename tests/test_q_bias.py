@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from herkit.lab.q_bias import discounted_returns, main, summarise
+from herkit.lab.q_bias import discounted_returns, main, roll, summarise
 from tests.conftest import QUICK, run_herkit
 
 
@@ -16,6 +16,57 @@ def test_returns_continue_past_the_time_limit_with_the_last_reward():
     assert discounted_returns(np.array([-1.0, -1.0, -1.0]), 0.5).tolist() == [-2.0, -2.0, -2.0]
     # left at the goal and lost again: the last reward decides the tail, not the best one
     assert discounted_returns(np.array([0.0, 0.0, -1.0]), 0.5).tolist() == [-0.5, -1.0, -2.0]
+    # an episode the env ended is worth nothing after it (PointMaze's single reward of 1 on success)
+    assert discounted_returns(np.array([0.0, 0.0, 1.0]), 0.5, terminated=True).tolist() == [0.25, 0.5, 1.0]
+
+
+class Rising:
+    """A stub goal env: the observation is the step count, the object rises 1 cm a step from step 1,
+    the reward is -1 until step ``reach`` (0 from then on), and it ends there if ``ends``; success is
+    reported under maze envs' "success" key."""
+
+    def __init__(self, reach: int, ends: bool) -> None:
+        self.reach, self.ends, self.t = reach, ends, 0
+
+    def obs(self) -> dict:
+        z = 0.4 + 0.01 * max(self.t - 1, 0)
+        return {"observation": np.array([self.t, 0.0]), "achieved_goal": np.array([0.0, 0.0, z]),
+                "desired_goal": np.array([1.0, 1.0, 1.0])}  # fmt: skip
+
+    def reset(self, seed: int) -> tuple:
+        self.t = 0
+        return self.obs(), {}
+
+    def step(self, action: np.ndarray) -> tuple:
+        self.t += 1
+        reached = self.t >= self.reach
+        return self.obs(), 0.0 if reached else -1.0, self.ends and reached, False, {"success": float(reached)}
+
+
+class Doubling:
+    """A stub policy: its normaliser doubles the observation, its action is the step count."""
+
+    def normalizer(self, obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        return np.concatenate([2 * obs, goal], axis=1)
+
+    def __call__(self, observation: dict) -> np.ndarray:
+        return np.array([observation["observation"][0], 0.0], np.float32)
+
+
+def test_each_step_pairs_the_critic_s_input_before_the_step_with_the_return_from_it():
+    steps = roll(Rising(reach=4, ends=False), Doubling(), horizon=5, gamma=0.5, episodes=2, seed=0)
+    assert steps.inputs[:5, 0].tolist() == [0, 2, 4, 6, 8]  # s_t normalised, not s_{t+1}
+    assert steps.actions[:5, 0].tolist() == [0, 1, 2, 3, 4]
+    # rewards -1 -1 -1 0 0 for steps 0-4 (reached on the 4th step), then 0 kept after the time limit
+    assert steps.returns[:5].tolist() == discounted_returns(np.array([-1, -1, -1, 0, 0.0]), 0.5).tolist()
+    assert steps.returns[:5].tolist() == [-1.75, -1.5, -1.0, 0.0, 0.0]
+    # the object at s_t: 0.40 0.40 0.41 0.42 0.43, so lifted 2 cm from step 3 on
+    assert steps.lifted[:5].tolist() == [False, False, False, True, True]
+    assert steps.success.tolist() == [True] * 10 and steps.outcomes.tolist() == [True, True]
+    ended = roll(Rising(reach=3, ends=True), Doubling(), horizon=5, gamma=0.5, episodes=1, seed=0)
+    assert ended.returns.tolist() == [-1.5, -1.0, 0.0]  # three steps, nothing after the terminal one
+    never = roll(Rising(reach=9, ends=False), Doubling(), horizon=3, gamma=0.5, episodes=1, seed=0)
+    assert never.returns.tolist() == [-2.0, -2.0, -2.0] and never.outcomes.tolist() == [False]
 
 
 def test_the_bias_is_each_critic_s_q_less_the_return_over_each_group_s_steps():

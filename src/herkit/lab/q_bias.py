@@ -7,14 +7,18 @@ bias against the returns the policy really got does. Each step's return is the d
 episode's rewards from that step on, continued past the time limit with the last reward kept (the
 critic's targets bootstrap past it: no terminal at the time limit, as in Baselines), so a policy that
 holds the block at the goal at the end is worth 0 from then on and one that does not -1/(1 - gamma).
-Steps are grouped by their episode's outcome and by whether the object is lifted 2 cm or more
-above where it started (PickAndPlace's hard phase).
+An episode the env ends (``terminated``, as PointMaze does on success) is worth nothing after its
+last reward, as in training. Steps are grouped by their episode's outcome and by whether the object
+is lifted 2 cm or more above where it started (PickAndPlace's hard phase). For TD3 and DDPG only: a
+soft critic's Q (SAC) holds the entropy terms and values the stochastic policy, and TQC's quantiles
+are truncated on purpose, so neither compares with these returns.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -24,25 +28,64 @@ import torch
 LIFTED = 0.02  # the object counts as lifted this far above its start (as pnp_breakdown)
 
 
-def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
-    """Each step's discounted return over one episode's rewards (T,), the last reward kept forever
-    after the time limit: G_t = r_t + gamma G_{t+1}, with G_T = r_{T-1} / (1 - gamma)."""
+def discounted_returns(rewards: np.ndarray, gamma: float, terminated: bool = False) -> np.ndarray:
+    """Each step's discounted return over one episode's rewards (T,): G_t = r_t + gamma G_{t+1}, with
+    G_T = r_{T-1} / (1 - gamma) after the time limit (the last reward kept forever) and G_T = 0 after an
+    episode the env ended (a terminal transition, which training does not bootstrap)."""
     rewards = np.asarray(rewards, np.float64)
     out = np.empty_like(rewards)
-    g = rewards[-1] / (1.0 - gamma)
+    g = 0.0 if terminated else rewards[-1] / (1.0 - gamma)
     for t in range(len(rewards) - 1, -1, -1):
         g = rewards[t] + gamma * g
         out[t] = g
     return out
 
 
+@dataclass(frozen=True)
+class Steps:
+    """Every step of some deterministic episodes: the critic's inputs (normalised obs and goal), the
+    action, the return that followed, the episode's outcome and whether the object was lifted at s_t."""
+
+    inputs: np.ndarray
+    actions: np.ndarray
+    returns: np.ndarray
+    success: np.ndarray
+    lifted: np.ndarray
+    outcomes: np.ndarray  # one per episode
+
+
+def roll(env: Any, policy: Any, horizon: int, gamma: float, episodes: int, seed: int) -> Steps:
+    """``episodes`` deterministic episodes of ``policy`` (a herkit Policy) in ``env``, reset seeds seed + i."""
+    from herkit.core.spec import success_of
+
+    inputs, actions, returns, success, lifted, outcomes = [], [], [], [], [], []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        start_z = float(obs["achieved_goal"][2])
+        rewards, won, terminated = [], False, False
+        for _ in range(horizon):
+            o = np.asarray(obs["observation"], np.float32)[None]
+            g = np.asarray(obs["desired_goal"], np.float32)[None]
+            action = policy(obs)
+            inputs.append(policy.normalizer(o, g)[0])
+            actions.append(action)
+            lifted.append(float(obs["achieved_goal"][2]) - start_z >= LIFTED)
+            obs, reward, terminated, truncated, info = env.step(action)
+            rewards.append(float(reward))
+            won = success_of(info) > 0
+            if terminated or truncated:
+                break
+        returns.append(discounted_returns(np.asarray(rewards), gamma, bool(terminated)))
+        success.extend([won] * len(rewards))
+        outcomes.append(won)
+    return Steps(np.asarray(inputs, np.float32), np.asarray(actions, np.float32), np.concatenate(returns),
+                 np.asarray(success, bool), np.asarray(lifted, bool), np.asarray(outcomes, bool))  # fmt: skip
+
+
 def critic_values(critic: torch.nn.Module, inputs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """Each critic's value of (inputs, actions), shape (n_critics, steps); a distributional critic's
-    (TQC's) is the mean of its quantiles."""
+    """Each critic's value of (inputs, actions), shape (n_critics, steps)."""
     with torch.no_grad():
         q = critic(torch.as_tensor(inputs), torch.as_tensor(actions)).float()
-    if q.dim() == 3:
-        q = q.mean(dim=-1)
     return q.numpy().astype(np.float64)
 
 
@@ -77,44 +120,30 @@ def measure(run_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
 
     state = checkpoint.load(RunDir(run_dir).latest())
     config = from_dict(state["config"])
+    if config.agent.algo not in ("td3", "ddpg"):
+        raise SystemExit(
+            f"error: {run_dir} is a {config.agent.algo} run; q_bias measures deterministic actor-critics (td3, "
+            "ddpg): a soft critic's Q holds entropy terms and TQC's quantiles are truncated on purpose"
+        )
     policy = Policy.from_state_dict(state["policy"])
     spec = policy.spec
     learner = make_learner(spec, config.agent, torch.device("cpu"), seed=0)
     learner.load_state_dict(state["learner"])
-    gamma = float(config.agent.gamma)
     env = make_env(spec.env_id, spec.env_kwargs)
-    inputs, actions, returns, success, lifted, outcomes = [], [], [], [], [], []
     try:
-        for i in range(episodes):
-            obs, _ = env.reset(seed=seed + i)
-            start_z = float(obs["achieved_goal"][2])
-            rewards, won = [], False
-            for _ in range(spec.horizon):
-                action = policy(obs)
-                inputs.append(policy.normalizer(obs["observation"][None], obs["desired_goal"][None])[0])
-                actions.append(action)
-                lifted.append(float(obs["achieved_goal"][2]) - start_z >= LIFTED)
-                obs, reward, terminated, truncated, info = env.step(action)
-                rewards.append(float(reward))
-                won = bool(info["is_success"])
-                if terminated or truncated:
-                    break
-            returns.append(discounted_returns(np.asarray(rewards), gamma))
-            success.extend([won] * len(rewards))
-            outcomes.append(won)
+        steps = roll(env, policy, spec.horizon, learner.gamma, episodes, seed)
     finally:
         env.close()
-    q = critic_values(learner.critic, np.asarray(inputs, np.float32), np.asarray(actions, np.float32))
-    g = np.concatenate(returns)
-    in_won, up = np.asarray(success, bool), np.asarray(lifted, bool)
-    groups = {"all": np.ones_like(in_won), "successful episodes": in_won, "failed episodes": ~in_won,
+    q = critic_values(learner.critic, steps.inputs, steps.actions)
+    won, up = steps.success, steps.lifted
+    groups = {"all": np.ones_like(won), "successful episodes": won, "failed episodes": ~won,
               "object lifted": up, "object not lifted": ~up}  # fmt: skip
     return {
         "algo": config.agent.algo,
         "epoch": int(state["progress"]["epoch"]),
         "episodes": episodes,
-        "success": float(np.mean(outcomes)),
-        "groups": summarise(q, g, groups),
+        "success": float(steps.outcomes.mean()),
+        "groups": summarise(q, steps.returns, groups),
     }
 
 
