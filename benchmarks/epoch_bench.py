@@ -171,6 +171,7 @@ def floors(env_id: str, batches: list[int]) -> dict[str, Any]:
 def time_sb3(env_id: str, cycles: int, seed: int) -> dict[str, Any]:
     import gymnasium as gym
     from stable_baselines3 import TD3, HerReplayBuffer
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.noise import NormalActionNoise
 
     from herkit.core.envs import register_envs
@@ -201,6 +202,7 @@ def time_sb3(env_id: str, cycles: int, seed: int) -> dict[str, Any]:
         verbose=0,
         device="cpu",
     )
+    model.set_logger(Logger(folder=None, output_formats=[]))  # what verbose=0 logs, without SB3's /tmp/SB3-* folder
     steps = cycles * 2 * horizon
     start = time.perf_counter()
     model.learn(total_timesteps=steps)

@@ -85,8 +85,12 @@ def test_a_small_benchmark_runs_herkit_and_sb3_writes_their_curves_and_skips_the
         '[learners.sb3]\nkind = "sb3-td3"\ngradient_steps = 2\nbatch_size = 32\npolicy_kwargs = {net_arch = [16]}\n'
     )
     monkeypatch.chdir(ROOT)  # tests.goal_envs imports from the repository root, as for herkit train
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setenv("TMPDIR", str(scratch))  # where SB3's default logger makes its folder (each run a process)
     out = tmp_path / "out"
     assert generality.main([str(spec), "-o", str(out)]) == 0
+    assert not list(scratch.glob("SB3-*")), "SB3 left a log folder behind"
     herkit_curve = generality.read_curve(out / "runs/Point/hk/s1/curve.csv")
     # tested as SB3 is: an epoch of eval_every = 80 env steps (2 cycles of 2 episodes of 20 steps), 2 episodes
     assert [r["env_steps"] for r in herkit_curve] == [80, 160, 240]

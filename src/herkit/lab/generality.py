@@ -155,6 +155,7 @@ def run_sb3(kind: str, env: dict[str, Any], settings: dict[str, Any], seed: int,
     import torch
     from stable_baselines3 import TD3, HerReplayBuffer
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.noise import NormalActionNoise
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
@@ -192,6 +193,7 @@ def run_sb3(kind: str, env: dict[str, Any], settings: dict[str, Any], seed: int,
         from sb3_contrib import TQC
 
         model = TQC("MultiInputPolicy", venv, **common)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # what verbose=0 logs, without SB3's /tmp/SB3-* folder
     test_env = make_env(env_id, kwargs)
     every = eval_every(env, spec)
     curve: list[dict[str, float]] = []
