@@ -5,8 +5,9 @@ import json
 
 import numpy as np
 import pytest
+import torch
 
-from herkit.lab.q_bias import discounted_returns, main, roll, summarise
+from herkit.lab.q_bias import actor_gap, discounted_returns, main, roll, summarise
 from tests.conftest import QUICK, run_herkit
 
 
@@ -82,6 +83,28 @@ def test_the_bias_is_each_critic_s_q_less_the_return_over_each_group_s_steps():
     assert out["none"] == {"steps": 0}
 
 
+class Bowl:
+    """A toy critic: Q1(s, a) = -sum((a - c)^2), its best action c = (0.5, -2) (outside the bounds in
+    the second dimension: the best action in them is -1 there)."""
+
+    def q1(self, inputs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        return -(action - torch.tensor([0.5, -2.0])).square().sum(dim=-1)
+
+
+def test_the_actor_gap_is_the_objective_at_the_best_action_in_bounds_less_the_actor_s():
+    inputs = np.zeros((3, 1), np.float32)
+    actions = np.array([[0.5, -1.0], [0.0, 0.0], [-1.0, 1.0]], np.float32)
+    # J(a) = Q1 - l2 * mean(a^2); with l2 = 0 the best in bounds is (0.5, -1): J = -1
+    gap = actor_gap(Bowl(), inputs, actions, max_action=1.0, action_l2=0.0)
+    assert gap.tolist() == pytest.approx([0.0, -1.0 - (-0.25 - 4.0), -1.0 - (-2.25 - 9.0)], abs=1e-3)
+    # with l2 = 1: J = -(a1 - .5)^2 - (a2 + 2)^2 - (a1^2 + a2^2) / 2, maximised at a1 = 1/3, a2 = -1 (bound)
+    best = -((1 / 3 - 0.5) ** 2) - 1.0 - ((1 / 3) ** 2 + 1.0) / 2
+    at_zero = -(0.25 + 4.0)
+    assert actor_gap(Bowl(), inputs[1:2], actions[1:2], 1.0, 1.0)[0] == pytest.approx(best - at_zero, abs=1e-3)
+    summary = summarise(np.zeros((2, 3)), np.zeros(3), {"all": np.ones(3, bool)}, gap)
+    assert summary["all"]["actor_gap"] == pytest.approx(gap.mean())
+
+
 @pytest.mark.integration
 def test_a_run_s_critic_is_measured_against_its_policy_s_returns(tmp_path, capsys):
     run = tmp_path / "run"
@@ -93,4 +116,5 @@ def test_a_run_s_critic_is_measured_against_its_policy_s_returns(tmp_path, capsy
     assert result["algo"] == "td3" and result["epoch"] == 1 and every["steps"] == 2 * 50
     assert -50.0 <= every["return"] <= 0.0 and len(every["q"]) == 2
     assert every["q_min"] <= min(every["q"]) and every["bias_min"] <= every["bias_q1"]
+    assert every["actor_gap"] >= 0.0
     assert "| all | 100 |" in capsys.readouterr().out

@@ -89,9 +89,38 @@ def critic_values(critic: torch.nn.Module, inputs: np.ndarray, actions: np.ndarr
     return q.numpy().astype(np.float64)
 
 
-def summarise(q: np.ndarray, returns: np.ndarray, groups: dict[str, np.ndarray]) -> dict[str, Any]:
+def actor_gap(
+    critic: Any, inputs: np.ndarray, actions: np.ndarray, max_action: float, action_l2: float,
+    steps: int = 100, lr: float = 0.02,
+) -> np.ndarray:  # fmt: skip
+    """How much better than the actor's own action its critic rates the best action nearby: per step,
+    the actor's objective J(a) = Q1(s, a) - action_l2 * mean((a / max_action)^2) (Baselines' actor
+    loss, one row of it) at the best of ``steps`` steps of projected gradient ascent from a = pi(s),
+    within the action bounds, less J(pi(s)); >= 0. An actor that has caught up with its critic has a
+    gap near 0 (a local maximum); one that lags it (fewer actor steps: TD3's delay) a larger one."""
+    x = torch.as_tensor(inputs)
+    a = torch.as_tensor(actions).clone().requires_grad_(True)
+
+    def objective(act: torch.Tensor) -> torch.Tensor:
+        return critic.q1(x, act).float() - action_l2 * (act / max_action).square().mean(dim=-1)
+
+    with torch.no_grad():
+        start = objective(a)
+    best = start.clone()
+    for _ in range(steps):
+        (grad,) = torch.autograd.grad(objective(a).sum(), a)
+        with torch.no_grad():
+            a += lr * max_action * grad.sign()
+            a.clamp_(-max_action, max_action)
+            best = torch.maximum(best, objective(a))
+    return (best - start).numpy().astype(np.float64)
+
+
+def summarise(
+    q: np.ndarray, returns: np.ndarray, groups: dict[str, np.ndarray], gap: np.ndarray | None = None
+) -> dict[str, Any]:
     """Per group of steps (a boolean mask each): steps, the mean return, each critic's mean Q, the
-    minimum's, and the bias of Q1 and of the minimum against the return."""
+    minimum's, the bias of Q1 and of the minimum against the return, and the actor's mean gap."""
     out: dict[str, Any] = {}
     low = q.min(axis=0)
     for name, mask in groups.items():
@@ -106,6 +135,8 @@ def summarise(q: np.ndarray, returns: np.ndarray, groups: dict[str, np.ndarray])
             "bias_q1": float((q[0, mask] - returns[mask]).mean()),
             "bias_min": float((low[mask] - returns[mask]).mean()),
         }
+        if gap is not None:
+            out[name]["actor_gap"] = float(gap[mask].mean())
     return out
 
 
@@ -135,6 +166,7 @@ def measure(run_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
     finally:
         env.close()
     q = critic_values(learner.critic, steps.inputs, steps.actions)
+    gap = actor_gap(learner.critic, steps.inputs, steps.actions, spec.max_action, float(config.agent.action_l2))
     won, up = steps.success, steps.lifted
     groups = {"all": np.ones_like(won), "successful episodes": won, "failed episodes": ~won,
               "object lifted": up, "object not lifted": ~up}  # fmt: skip
@@ -143,7 +175,7 @@ def measure(run_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
         "epoch": int(state["progress"]["epoch"]),
         "episodes": episodes,
         "success": float(steps.outcomes.mean()),
-        "groups": summarise(q, steps.returns, groups),
+        "groups": summarise(q, steps.returns, groups, gap),
     }
 
 
@@ -155,8 +187,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, help="write the results here (a file's other runs are kept)")
     args = parser.parse_args(argv)
     results = {}
-    print("| run | algo, epoch | steps | success | group | steps | return | Q1 | min Q | bias Q1 | bias min Q |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("| run | algo, epoch | steps | success | group | steps | return | Q1 | min Q | bias Q1 | bias min Q "
+          "| actor gap |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for run in args.runs:
         r = measure(run, args.episodes, args.seed)
         results[str(run)] = r
@@ -165,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
                 continue
             print(f"| {run} | {r['algo']}, {r['epoch']} | {r['episodes']} ep. | {r['success']:.2f} | {name} | "
                   f"{e['steps']} | {e['return']:.2f} | {e['q'][0]:.2f} | {e['q_min']:.2f} | "
-                  f"{e['bias_q1']:+.2f} | {e['bias_min']:+.2f} |")  # fmt: skip
+                  f"{e['bias_q1']:+.2f} | {e['bias_min']:+.2f} | {e['actor_gap']:.3f} |")  # fmt: skip
     if args.json:
         saved = json.loads(args.json.read_text()) if args.json.exists() else {}
         args.json.write_text(json.dumps({**saved, **results}, indent=1) + "\n")
