@@ -118,3 +118,9 @@ def test_a_run_s_critic_is_measured_against_its_policy_s_returns(tmp_path, capsy
     assert every["q_min"] <= min(every["q"]) and every["bias_min"] <= every["bias_q1"]
     assert every["actor_gap"] >= 0.0
     assert "| all | 100 |" in capsys.readouterr().out
+
+
+def test_a_run_without_a_checkpoint_is_one_line_and_status_1(tmp_path, capsys):
+    assert main([str(tmp_path / "no-run")]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("q_bias: error: no usable checkpoint at") and "\n" not in err

@@ -18,12 +18,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+
+from herkit.core.errors import HerkitError
 
 LIFTED = 0.02  # the object counts as lifted this far above its start (as pnp_breakdown)
 
@@ -152,8 +155,8 @@ def measure(run_dir: Path, episodes: int, seed: int) -> dict[str, Any]:
     state = checkpoint.load(RunDir(run_dir).latest())
     config = from_dict(state["config"])
     if config.agent.algo not in ("td3", "ddpg"):
-        raise SystemExit(
-            f"error: {run_dir} is a {config.agent.algo} run; q_bias measures deterministic actor-critics (td3, "
+        raise HerkitError(
+            f"{run_dir} is a {config.agent.algo} run; q_bias measures deterministic actor-critics (td3, "
             "ddpg): a soft critic's Q holds entropy terms and TQC's quantiles are truncated on purpose"
         )
     policy = Policy.from_state_dict(state["policy"])
@@ -187,12 +190,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--json", type=Path, help="write the results here (a file's other runs are kept)")
     args = parser.parse_args(argv)
     results = {}
+    for run in args.runs:
+        try:
+            results[str(run)] = measure(run, args.episodes, args.seed)
+        except HerkitError as exc:  # no checkpoint (a committed run keeps its policy only), a corrupt one
+            print(f"q_bias: error: {exc}", file=sys.stderr)
+            return 1
     print("| run | algo, epoch | steps | success | group | steps | return | Q1 | min Q | bias Q1 | bias min Q "
           "| actor gap |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
-    for run in args.runs:
-        r = measure(run, args.episodes, args.seed)
-        results[str(run)] = r
+    for run, r in results.items():
         for name, e in r["groups"].items():
             if not e["steps"]:
                 continue
