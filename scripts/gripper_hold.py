@@ -14,9 +14,8 @@ import sys
 import numpy as np
 
 from herkit.core.envs import make_env
+from herkit.lab.pnp_breakdown import LIFTED  # the block counts as lifted this far above its start
 from herkit.runtime.policies import load_policy
-
-LIFTED = 0.02  # the block counts as lifted this far above its start (as pnp_breakdown)
 
 
 def main() -> int:

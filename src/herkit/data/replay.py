@@ -12,6 +12,7 @@ relabelling to the pure sampler in :mod:`herkit.data.her`.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from typing import Any
 
@@ -191,9 +192,9 @@ class ReplayBuffer:
             slots = self._live_slots()
             new = slots[np.isnan(self._energy[slots])]
             if new.size:
-                rows = self.episodes()
-                fresh = EpisodeRows(rows.obs, rows.achieved_goal, rows.desired_goal, rows.action,
-                                    self.start[new], self.length[new], self.terminated[new], rows.horizon)  # fmt: skip
+                fresh = dataclasses.replace(
+                    self.episodes(), starts=self.start[new], lengths=self.length[new], terminated=self.terminated[new]
+                )
                 self._energy[new] = trajectory_energy(fresh, priority.clip, priority.dt)
             self._weights = (priority, energy_weights(self._energy[slots], priority.temperature))
         return self._weights[1]

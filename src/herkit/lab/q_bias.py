@@ -27,8 +27,7 @@ import numpy as np
 import torch
 
 from herkit.core.errors import HerkitError
-
-LIFTED = 0.02  # the object counts as lifted this far above its start (as pnp_breakdown)
+from herkit.lab.pnp_breakdown import LIFTED  # the object counts as lifted this far above its start
 
 
 def discounted_returns(rewards: np.ndarray, gamma: float, terminated: bool = False) -> np.ndarray:
