@@ -153,7 +153,7 @@ def test_run_sweep_times_the_machine_before_every_run_and_after_the_ones_that_fi
     class Run:
         def __init__(self, seed, finishes):
             self.variant, self.seed, self.name, self.finishes, self.done = "v", seed, f"E/v/s{seed}", finishes, False
-            self.state, self.message = "", ""
+            self.state, self.message, self.out = "", "", tmp_path / f"s{seed}"
 
         def finished(self):
             return self.done
@@ -190,3 +190,36 @@ def test_run_sweep_times_the_machine_before_every_run_and_after_the_ones_that_fi
         {"E/v/s1": {"before": 31.0, "after": 49.0}},
         {"E/v/s1": {"before": 31.0, "after": 49.0}, "E/v/s2": {"before": 33.0}},
     ]
+
+
+def test_run_sweep_keeps_a_resumed_runs_first_timing_and_times_a_restarted_one_again(monkeypatch, tmp_path):
+    """A run cut short by a stop resumes in a later session: its clock stays the timing from before it
+    started (the new one is listed under "resumed"); one with no checkpoint (a fresh machine) starts
+    again, and so is timed again."""
+    from herkit.runtime.rundir import RunDir
+
+    class Run:
+        def __init__(self, seed):
+            self.variant, self.seed, self.name, self.done = "v", seed, f"E/v/s{seed}", False
+            self.state, self.message, self.out = "", "", tmp_path / f"s{seed}"
+
+        def finished(self):
+            return self.done
+
+    runs = [Run(1), Run(2)]
+    RunDir(runs[0].out).latest().parent.mkdir(parents=True)
+    RunDir(runs[0].out).latest().write_bytes(b"x")  # s1 left a checkpoint; s2 did not
+    spec = type("Spec", (), {"runs": runs, "out": tmp_path, "spec_path": tmp_path / "s.toml", "log": print})
+    monkeypatch.setattr(time_to_solve.sweep, "load", lambda path, log: spec)
+    monkeypatch.setattr(time_to_solve.sweep, "Sweep", lambda runs, *a: type("S", (), {"runs": runs})())
+    monkeypatch.setattr(time_to_solve.sweep, "run", lambda single: setattr(single.runs[0], "done", True) or 0)
+    clocks = {"E/v/s1": {"before": 30.0}, "E/v/s2": {"before": 31.0}}
+    timings = iter([70.0, 71.0, 72.0, 73.0])
+    time_to_solve.run_sweep(
+        tmp_path / "s.toml", clocks, "FetchPush-v4", lambda: None, set(), clock=lambda env, seed: next(timings)
+    )  # fmt: skip
+    assert clocks == {
+        "E/v/s1": {"before": 30.0, "resumed": [70.0], "after": 71.0},
+        "E/v/s2": {"before": 72.0, "after": 73.0},
+    }
+    assert time_to_solve.clock_seconds(clocks["E/v/s1"]) == 50.5  # before and after, not the resumption

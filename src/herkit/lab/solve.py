@@ -35,6 +35,7 @@ from typing import Any
 
 from herkit.lab import sweep
 from herkit.runtime.logger import read_progress
+from herkit.runtime.rundir import RunDir
 
 THRESHOLDS = (0.5, 0.9)
 
@@ -73,7 +74,10 @@ def run_sweep(
 ) -> None:
     """Every unfinished run of the spec (of ``variants`` and ``seeds`` if given), one at a time, each
     between two SB3 epoch timings (before, and after it if it finished); the runs in ``later``
-    (variant, seed) last: finished runs from elsewhere (--extra) already stand in for them."""
+    (variant, seed) last: finished runs from elsewhere (--extra) already stand in for them. A run that
+    resumes from its checkpoint keeps its first "before" timing and adds the new one under "resumed"
+    (listed, not used: the clock is the mean of before and after); a run with no checkpoint starts
+    again and is timed again."""
     assert clock is not None, "run_sweep needs the clock that times an SB3 epoch (benchmarks/time_to_solve.py's)"
     spec = sweep.load(spec_path, log=lambda line: print(line, flush=True))
     unknown = (variants or set()) - {r.variant for r in spec.runs}
@@ -82,9 +86,14 @@ def run_sweep(
     for run in sorted(spec.runs, key=lambda r: (r.variant, r.seed) in later):
         if run.finished() or (variants and run.variant not in variants) or (seeds and run.seed not in seeds):
             continue
-        clocks[run.name] = {"before": clock(clock_env, run.seed)}
+        timed, now = clocks.get(run.name), clock(clock_env, run.seed)
+        if timed and "before" in timed and RunDir(run.out).has_checkpoint():
+            timed.setdefault("resumed", []).append(now)  # the run goes on: its first timing stays its clock
+            what = "resumed after"
+        else:
+            clocks[run.name], what = {"before": now}, "before it"  # a new run, or one started again
         save()
-        print(f"{run.name}: SB3 paper epoch before it {clocks[run.name]['before']:.1f} s", flush=True)
+        print(f"{run.name}: SB3 paper epoch {what} {now:.1f} s", flush=True)
         single = sweep.Sweep([run], spec.out, 1, spec.spec_path, spec.log)
         if sweep.run(single):
             print(f"{run.name}: {run.state} {run.message}", flush=True)
