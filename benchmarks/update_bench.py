@@ -26,7 +26,7 @@ from pathlib import Path
 import torch
 
 from herkit.agents import losses
-from herkit.agents.base import LearnerBase, StepWindow, TensorBatch, make_learner
+from herkit.agents.base import LearnerBase, TensorBatch, TensorWindow, make_learner
 from herkit.core.config import make_config, resolve
 from herkit.core.envs import EnvSpec
 
@@ -41,7 +41,7 @@ def random_batch(batch: int, device: torch.device, demo_rows: int = 0, n_step: i
         is_demo[batch - demo_rows :] = True
     window = None
     if n_step > 1:
-        window = StepWindow(
+        window = TensorWindow(
             inputs=torch.randn(batch, n_step, 28, generator=g).to(device),
             reward=(-torch.randint(0, 2, (batch, n_step), generator=g).float()).to(device),
             steps=torch.randint(1, n_step + 1, (batch,), generator=g).to(device),
@@ -85,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--batch", type=int, nargs="+", default=[256, 1024])
     parser.add_argument("--updates", type=int, default=100, help="updates per timed block")
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--warmup", type=int, default=20, help="untimed updates per configuration first")
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--demos", action="store_true", help="half of each batch demo rows (BC + Q-filter)")
     parser.add_argument("--n-step", type=int, nargs="+", default=[1], help="multi-step targets over N states")
@@ -107,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         case = (algo, precision, batch, n_step)
         learners[case] = make_learner(PUSH, cfg.agent, device, seed=0, demos=cfg.demos if args.demos else None)
         batches[case] = random_batch(batch, device, batch // 2 if args.demos else 0, n_step)
-        time_updates(learners[case], batches[case], 20, device, algo)  # warm-up
+        time_updates(learners[case], batches[case], args.warmup, device, algo)  # warm-up
     times: dict[tuple[str, str, int, int], list[float]] = {c: [] for c in cases}
     for _ in range(args.repeats):
         for case in cases:
