@@ -158,3 +158,24 @@ def test_processes_2_from_python_relaunches_as_ranks_and_returns_the_run_from_di
                      str(tmp_path / "cli"))  # fmt: skip
     assert cli.returncode == 0, cli.stderr
     assert rows(run.path) == rows(tmp_path / "cli")
+
+
+@pytest.mark.integration
+def test_where_the_cpu_has_no_bf16_kernels_the_fast_preset_runs_fp32_and_a_named_bf16_warns(
+    tmp_path, monkeypatch, capsys
+):
+    """As on an AVX2-only CPU (an AMD EPYC Zen 3 here): emulated bf16 ran 57-66x slower than fp32."""
+    monkeypatch.setattr("herkit.runtime.trainer.bf16_kernels", lambda device: False)
+    fast = herkit.train("FetchReach-v4", preset="fast", epochs=0, out=tmp_path / "fast", **TINY)
+    assert fast.config.agent.precision == "fp32" and fast.config.agent.algo == "tqc"
+    assert "fp32 (auto: no bf16 kernels on this cpu), preset fast" in capsys.readouterr().out
+    saved = json.loads((tmp_path / "fast" / "config.json").read_text())["config"]["agent"]
+    assert saved["precision"] == "fp32"  # what the run used, for --resume and load_policy on any machine
+    with pytest.warns(UserWarning, match="precision bf16-hidden on a cpu without bf16 kernels"):
+        named = herkit.train("FetchReach-v4", precision="bf16-hidden", epochs=0, out=tmp_path / "named", **TINY)
+    assert named.config.agent.precision == "bf16-hidden"  # what the user named, kept
+    monkeypatch.setattr("herkit.runtime.trainer.bf16_kernels", lambda device: True)
+    capsys.readouterr()
+    there = herkit.train("FetchReach-v4", preset="fast", epochs=0, out=tmp_path / "there", **TINY)
+    assert there.config.agent.precision == "bf16-hidden"
+    assert "bf16-hidden (auto), preset fast" in capsys.readouterr().out

@@ -6,9 +6,11 @@ import subprocess
 import time
 
 import pytest
+import torch
 
 from herkit import load_policy
 from herkit.cli import main
+from herkit.core.machine import bf16_kernels
 from herkit.runtime.rundir import RunDir
 from tests.conftest import QUICK, assert_resumes_to, reference_and_interrupted, rows, run_herkit
 
@@ -66,7 +68,9 @@ def test_a_named_preset_is_in_the_first_line_and_the_saved_config_and_flags_stay
     r = run_herkit("train", *QUICK, "--preset", "fast", "--epochs", "1", "--out", str(run))  # QUICK: 5 updates
     assert r.returncode == 0, r.stderr
     first = r.stdout.splitlines()[0]
-    assert "TQC+HER on FetchReach-v4" in first and "bf16-hidden, preset fast" in first
+    # bf16 hidden layers where this CPU has bf16 kernels, else fp32 (emulated bf16: ~60x slower)
+    chosen = "bf16-hidden (auto)" if bf16_kernels(torch.device("cpu")) else "fp32 (auto: no bf16 kernels on this cpu)"
+    assert "TQC+HER on FetchReach-v4" in first and f"{chosen}, preset fast" in first, first
     saved = json.loads((run / "config.json").read_text())["config"]
     assert (saved["train"]["preset"], saved["agent"]["algo"], saved["train"]["batches_per_cycle"]) == ("fast", "tqc", 5)
     paper = run_herkit("train", *QUICK, "--epochs", "0", "--out", str(tmp_path / "p")).stdout.splitlines()[0]

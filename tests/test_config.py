@@ -1,10 +1,21 @@
 import dataclasses
 
 import pytest
+import torch
 from hypothesis import example, given
 from hypothesis import strategies as st
 
-from herkit.core.config import AUTO, ConfigError, coerce, describe, from_dict, load_file, make_config, resolve
+from herkit.core.config import (
+    AUTO,
+    ConfigError,
+    coerce,
+    describe,
+    from_dict,
+    load_file,
+    make_config,
+    require_resolved,
+    resolve,
+)
 
 
 def test_defaults_are_the_paper_recipe():
@@ -34,7 +45,7 @@ def test_algo_switches():
 
 
 def test_fast_preset_is_tqc_bf16_hidden_with_half_the_updates_and_everything_else_the_paper(tmp_path):
-    paper, fast = resolve(make_config(), 50), resolve(make_config({"preset": "fast"}), 50)
+    paper, fast = resolve(make_config(), 50), resolve(make_config({"preset": "fast"}), 50, bf16_kernels=True)
     assert (fast.agent.algo, fast.agent.precision, fast.train.batches_per_cycle) == ("tqc", "bf16-hidden", 20)
     assert fast.train.preset == "fast" and paper.train.preset == "paper"
     changed = _changed(fast, paper)
@@ -44,7 +55,7 @@ def test_fast_preset_is_tqc_bf16_hidden_with_half_the_updates_and_everything_els
     assert changed == preset | derived_from_tqc and ("agent", "policy_delay") in derived_from_tqc
     # The file and the command line stay above the preset; a saved config comes back the same.
     over = make_config({"preset": "fast", "algo": "sac", "batches_per_cycle": 40})
-    assert (over.agent.algo, over.agent.precision, over.train.batches_per_cycle) == ("sac", "bf16-hidden", 40)
+    assert (over.agent.algo, over.agent.precision, over.train.batches_per_cycle) == ("sac", "auto", 40)
     path = tmp_path / "c.toml"
     path.write_text('[train]\npreset = "fast"\nbatches_per_cycle = 30\n')
     from_file = make_config(load_file(path))
@@ -61,6 +72,29 @@ def test_fast_preset_is_tqc_bf16_hidden_with_half_the_updates_and_everything_els
     assert dataclasses.replace(back, train=dataclasses.replace(back.train, preset="fast")) == fast
     with pytest.raises(ConfigError, match="preset must be one of paper, fast"):
         make_config({"preset": "quick"})
+
+
+def test_precision_auto_is_bf16_hidden_only_where_the_device_has_bf16_kernels():
+    """The fast preset's precision: on a CPU with AVX2 only, bf16 matmuls are emulated (57-66x slower than
+    fp32 per update), so there the preset runs in fp32; a precision the user names is kept on any machine, and a
+    saved (resolved) config brings back what the run used, wherever it resumes."""
+    fast = make_config({"preset": "fast"})
+    assert fast.agent.precision == "auto"
+    assert resolve(fast, 50, bf16_kernels=True).agent.precision == "bf16-hidden"
+    on_avx2 = resolve(fast, 50, bf16_kernels=False)
+    assert on_avx2.agent.precision == "fp32" and on_avx2.train.batches_per_cycle == 20
+    for named in ("bf16", "bf16-hidden", "fp32"):
+        config = make_config({"preset": "fast", "precision": named})
+        assert {resolve(config, 50, bf16_kernels=k).agent.precision for k in (True, False)} == {named}
+    assert from_dict(resolve(fast, 50, bf16_kernels=True).to_dict()).agent.precision == "bf16-hidden"
+    assert resolve(make_config(), 50, bf16_kernels=True).agent.precision == "fp32"  # the paper's recipe
+    with pytest.raises(ValueError, match="resolved config"):
+        require_resolved(fast.agent)
+    # Without an answer, resolve asks this machine (what --print-config shows here)
+    from herkit.core import machine
+
+    expected = "bf16-hidden" if machine.bf16_kernels(torch.device("cpu")) else "fp32"
+    assert resolve(make_config({"preset": "fast", "device": "cpu"}), 50).agent.precision == expected
 
 
 def _changed(a, b):

@@ -387,7 +387,7 @@ def test_a_variants_preset_sits_between_the_specs_defaults_and_the_variant(tmp_p
     )
     assert (got["fast"].agent.algo, got["fast"].agent.precision, got["fast"].train.batches_per_cycle) == (
         "tqc",
-        "bf16-hidden",
+        "auto",
         20,
     )  # the preset beats [defaults], as on the command line it beats the defaults
     assert (got["fast-td3"].agent.algo, got["fast-td3"].train.batches_per_cycle) == ("td3", 20)
@@ -397,7 +397,7 @@ def test_a_variants_preset_sits_between_the_specs_defaults_and_the_variant(tmp_p
     )
     (run,) = sweep.load(whole, tmp_path / "out2", log=lambda line: None).runs
     config = sweep.make_config(run.settings)
-    assert (config.agent.algo, config.agent.precision, config.train.preset) == ("sac", "bf16-hidden", "fast")
+    assert (config.agent.algo, config.agent.precision, config.train.preset) == ("sac", "auto", "fast")
 
 
 @pytest.mark.parametrize(

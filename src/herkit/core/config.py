@@ -33,7 +33,7 @@ from herkit.core.errors import HerkitError
 
 REPLAY_STRATEGIES = ("future", "futureactual", "final", "episode", "none")
 DEVICES = ("auto", "cpu", "cuda")
-PRECISIONS = ("fp32", "bf16", "bf16-hidden")
+PRECISIONS = ("fp32", "bf16", "bf16-hidden", "auto")
 TARGET_UPDATES = ("cycle", "actor_step")
 BUFFER_OVERWRITES = ("fifo", "random")
 
@@ -247,7 +247,9 @@ class AgentConfig:
     precision: str = _f(
         "fp32",
         "learner matmuls: fp32 | bf16 (autocast: every layer) | bf16-hidden (the hidden-to-hidden layers only; "
-        "inputs and outputs such as Q stay fp32). Weights, optimiser and losses stay fp32",
+        "inputs and outputs such as Q stay fp32) | auto (bf16-hidden where the learner's device has bf16 kernels: "
+        "a GPU from Ampere on, a CPU with AVX-512 or AMX; else fp32, since on an AVX2-only CPU a bf16 update ran "
+        "57-66x slower than fp32). Weights, optimiser and losses stay fp32",
         choices=PRECISIONS,
     )
 
@@ -257,7 +259,8 @@ class TrainConfig:
     preset: str = _f(
         "paper",
         "named bundle of settings under the config file and the command line: paper (the paper's recipe) | "
-        "fast (TQC+HER, bf16 hidden layers, 20 updates a cycle: FetchPush solved in 9-11 epochs; not the paper's)",
+        "fast (TQC+HER, bf16 hidden layers where the device has bf16 kernels, 20 updates a cycle: FetchPush solved "
+        "in 9-11 epochs; not the paper's)",
     )
     epochs: int = _f(50, "training epochs", range=NON_NEGATIVE, resumable=True, baselines="n_epochs")
     stop_at_success: float | None = _f(
@@ -371,9 +374,10 @@ SECTIONS: dict[str, type] = {
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
     # The fastest setting measured to solve FetchPush (docs/performance.md, time to solve): another
-    # learner (TQC+HER), bf16 hidden layers, and half the paper's updates a cycle. Not the paper's
-    # recipe; the learner and precision can be overridden like any preset value.
-    "fast": {"algo": "tqc", "precision": "bf16-hidden", "batches_per_cycle": 20},
+    # learner (TQC+HER), bf16 hidden layers (where the device has bf16 kernels: precision auto), and
+    # half the paper's updates a cycle. Not the paper's recipe; the learner and precision can be
+    # overridden like any preset value.
+    "fast": {"algo": "tqc", "precision": "auto", "batches_per_cycle": 20},
 }
 
 # Old names: renamed keys map to their new name; the others are converted (or dropped) with a warning.
@@ -602,12 +606,14 @@ def make_config(overrides: dict[str, Any] | None = None, quiet: bool = False, sa
 
 def require_resolved(agent: AgentConfig) -> None:
     """Learners take resolved settings only: no field may still be ``auto``."""
-    if any(getattr(agent, f.name) is AUTO for f in dataclasses.fields(agent)):
+    if agent.precision == "auto" or any(getattr(agent, f.name) is AUTO for f in dataclasses.fields(agent)):
         raise ValueError("the learner needs a resolved config (herkit.core.config.resolve)")
 
 
-def resolve(config: Config, horizon: int) -> Config:
-    """Fill every AUTO field from the env and the other settings; validate; return a concrete Config."""
+def resolve(config: Config, horizon: int, bf16_kernels: bool | None = None) -> Config:
+    """Fill every AUTO field from the env and the other settings; validate; return a concrete Config.
+    ``bf16_kernels``: whether the learner's device has bf16 kernels (``precision = "auto"`` needs it);
+    None asks this machine about ``train.device`` (:func:`herkit.core.machine.bf16_kernels`)."""
     validate(config)
     a, t = config.agent, config.train
     algo = registry.get(a.algo)
@@ -618,8 +624,16 @@ def resolve(config: Config, horizon: int) -> Config:
         return default if value is AUTO else value
 
     target_update = pick(a.target_update, "cycle" if fetch else "actor_step")
+    precision = a.precision
+    if precision == "auto":
+        if bf16_kernels is None:
+            from herkit.core import machine
+
+            bf16_kernels = machine.bf16_kernels(machine.resolve_device(t.device))
+        precision = "bf16-hidden" if bf16_kernels else "fp32"
     agent = dataclasses.replace(
         a,
+        precision=precision,
         gamma=pick(a.gamma, 1.0 - 1.0 / horizon),
         target_update=target_update,
         polyak=pick(a.polyak, 0.995 if fetch and target_update == "actor_step" else 0.95),

@@ -1,4 +1,5 @@
-"""Facts of the machine a run is on: the cores this process may use, the learner's device."""
+"""Facts of the machine a run is on: the cores this process may use, the learner's device, whether
+that device computes bf16 at speed."""
 
 from __future__ import annotations
 
@@ -39,3 +40,22 @@ def resolve_device(name: str) -> torch.device:
     if name.startswith("cuda") and not torch.cuda.is_available():
         raise ConfigError("--device cuda, but torch sees no CUDA device (is this the CPU build of torch?)")
     return torch.device(name)
+
+
+def bf16_kernels(device: torch.device) -> bool:
+    """Whether ``device`` has bf16 matmul kernels, so that ``--precision bf16`` / ``bf16-hidden`` can
+    be faster than fp32: a CUDA GPU that supports bf16 (Ampere on), or a CPU for which oneDNN has bf16
+    kernels (AVX-512 or AMX). A CPU with AVX2 only has none: there torch emulates each bf16 product.
+    On an AMD EPYC Zen 3 (torch 2.13, one thread beside a training) a 1024 x 256 x 256 matmul took 438
+    ms in bf16 against 10.7 ms in fp32, and an update at batch 1,024 5.4 s in bf16-hidden against 95 ms
+    in fp32 (TQC; TD3 4.0 s against 60 ms: docs/benchmarks/update-avx2.json)."""
+    import torch
+
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported())
+    if device.type != "cpu":
+        return False
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a torch without oneDNN: no bf16 kernels either
+        return False

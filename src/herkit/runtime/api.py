@@ -221,7 +221,7 @@ def _run(trainer: Trainer, world: World, callback: EpochCallback | None, echo: E
         f"herkit {__version__}: {registry.get(cfg.agent.algo).title}+HER on {cfg.env.env_id}, {cfg.train.epochs} "
         f"epochs x {cfg.train.cycles} cycles, workers {cfg.train.workers} (batch {cfg.total_batch_size}{processes}), "
         f"targets {cfg.agent.polyak} each {cfg.agent.target_update.replace('_', ' ')}, {n_step}"
-        f"{cfg.agent.precision}{preset}, device {trainer.device}, seed {cfg.train.seed}\n"
+        f"{cfg.agent.precision}{trainer.precision_note}{preset}, device {trainer.device}, seed {cfg.train.seed}\n"
         f"run directory: {trainer.paths.path}"
     )
     try:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import sys
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -38,7 +39,7 @@ from herkit.core import faults, registry
 from herkit.core.config import Config, ConfigError, resolve
 from herkit.core.envs import probe
 from herkit.core.errors import TrainingError
-from herkit.core.machine import available_cores, peak_rss_mb, resolve_device
+from herkit.core.machine import available_cores, bf16_kernels, peak_rss_mb, resolve_device
 from herkit.core.timing import Timers
 from herkit.data import demos
 from herkit.data.batches import BatchSampler
@@ -86,11 +87,24 @@ class Trainer:
         self.spec, self.reward_fn = probe(config.env.env_id, config.env.env_kwargs)
         if world.size > 1 and config.train.processes != world.size:  # under torchrun: its count, as --help says
             config = dataclasses.replace(config, train=dataclasses.replace(config.train, processes=world.size))
-        self.config = cfg = resolve(config, self.spec.horizon)
+        self.device = resolve_device(distributed.device_for(world, config.train.device))
+        kernels = bf16_kernels(self.device)
+        self.config = cfg = resolve(config, self.spec.horizon, bf16_kernels=kernels)
         t = cfg.train
         self.world, self.paths = world, RunDir(run_dir)
         self.echo = echo if world.main else lambda _: None
-        self.device = resolve_device(distributed.device_for(world, t.device))
+        # how the first line names the precision: "auto" says what it chose, and why where it chose fp32
+        self.precision_note = (
+            ""
+            if config.agent.precision != "auto"
+            else (" (auto)" if kernels else f" (auto: no bf16 kernels on this {self.device.type})")
+        )
+        if cfg.agent.precision != "fp32" and not kernels and world.main:
+            warnings.warn(
+                f"precision {cfg.agent.precision} on a {self.device.type} without bf16 kernels: its bf16 matmuls "
+                "are emulated, ~60x slower than fp32 (--precision fp32, or auto, is the fast one here)",
+                stacklevel=2,
+            )
         if t.workers % world.size:
             raise ConfigError(f"--workers {t.workers} does not split over {world.size} processes")
         if world.size > 1 and cfg.demos.record_demos:
