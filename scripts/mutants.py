@@ -161,6 +161,8 @@ MUTANTS: list[tuple[str, str, str, str]] = [
      "np.concatenate([self._energy[order], ", "np.concatenate([self._energy, "),
     ("a restored buffer keeping the energies of the episodes it held before", "data/replay.py",
      "        self._energy = np.full(self.n_slots, np.nan)\n", ""),
+    ("precision auto as bf16-hidden on any device (emulated bf16: ~60x slower on an AVX2 CPU)", "core/config.py",
+     'precision = "bf16-hidden" if bf16_kernels else "fp32"', 'precision = "bf16-hidden"'),
 ]  # fmt: skip
 
 
