@@ -55,7 +55,7 @@ def test_fast_preset_is_tqc_bf16_hidden_with_half_the_updates_and_everything_els
     assert changed == preset | derived_from_tqc and ("agent", "policy_delay") in derived_from_tqc
     # The file and the command line stay above the preset; a saved config comes back the same.
     over = make_config({"preset": "fast", "algo": "sac", "batches_per_cycle": 40})
-    assert (over.agent.algo, over.agent.precision, over.train.batches_per_cycle) == ("sac", "auto", 40)
+    assert (over.agent.algo, over.agent.precision, over.train.batches_per_cycle) == ("sac", AUTO, 40)
     path = tmp_path / "c.toml"
     path.write_text('[train]\npreset = "fast"\nbatches_per_cycle = 30\n')
     from_file = make_config(load_file(path))
@@ -79,7 +79,7 @@ def test_precision_auto_is_bf16_hidden_only_where_the_device_has_bf16_kernels():
     fp32 per update), so there the preset runs in fp32; a precision the user names is kept on any machine, and a
     saved (resolved) config brings back what the run used, wherever it resumes."""
     fast = make_config({"preset": "fast"})
-    assert fast.agent.precision == "auto"
+    assert fast.agent.precision is AUTO
     assert resolve(fast, 50, bf16_kernels=True).agent.precision == "bf16-hidden"
     on_avx2 = resolve(fast, 50, bf16_kernels=False)
     assert on_avx2.agent.precision == "fp32" and on_avx2.train.batches_per_cycle == 20

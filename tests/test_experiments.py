@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from herkit.cli import main
+from herkit.core.config import AUTO
 from herkit.data import demos
 from herkit.lab import results, sweep
 from tests.conftest import QUICK, herkit_cmd, run_herkit
@@ -387,7 +388,7 @@ def test_a_variants_preset_sits_between_the_specs_defaults_and_the_variant(tmp_p
     )
     assert (got["fast"].agent.algo, got["fast"].agent.precision, got["fast"].train.batches_per_cycle) == (
         "tqc",
-        "auto",
+        AUTO,
         20,
     )  # the preset beats [defaults], as on the command line it beats the defaults
     assert (got["fast-td3"].agent.algo, got["fast-td3"].train.batches_per_cycle) == ("td3", 20)
@@ -397,7 +398,7 @@ def test_a_variants_preset_sits_between_the_specs_defaults_and_the_variant(tmp_p
     )
     (run,) = sweep.load(whole, tmp_path / "out2", log=lambda line: None).runs
     config = sweep.make_config(run.settings)
-    assert (config.agent.algo, config.agent.precision, config.train.preset) == ("sac", "auto", "fast")
+    assert (config.agent.algo, config.agent.precision, config.train.preset) == ("sac", AUTO, "fast")
 
 
 @pytest.mark.parametrize(

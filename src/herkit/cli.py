@@ -34,7 +34,7 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
     import dataclasses
     import typing
 
-    from herkit.core.config import SECTIONS, Config
+    from herkit.core.config import AUTO, SECTIONS, Config
 
     defaults = Config()
     for section, cls in SECTIONS.items():
@@ -42,7 +42,8 @@ def _add_config_flags(parser: argparse.ArgumentParser) -> None:
         for f in dataclasses.fields(cls):
             flag = "--" + (f.metadata.get("flag") or f.name.replace("_", "-"))
             default = getattr(getattr(defaults, section), f.name)
-            shown = f.metadata["auto"] or default
+            auto = f.metadata["auto"]
+            shown = auto if default is AUTO else f"{default}; auto: {auto}" if auto else default
             help_text = f"{f.metadata['help']} [default: {shown}]".replace("%", "%%")
             if typing.get_type_hints(cls)[f.name] is bool:  # also a bool decided by resolve() (auto)
                 group.add_argument(

@@ -33,7 +33,7 @@ from herkit.core.errors import HerkitError
 
 REPLAY_STRATEGIES = ("future", "futureactual", "final", "episode", "none")
 DEVICES = ("auto", "cpu", "cuda")
-PRECISIONS = ("fp32", "bf16", "bf16-hidden", "auto")
+PRECISIONS = ("fp32", "bf16", "bf16-hidden")
 TARGET_UPDATES = ("cycle", "actor_step")
 BUFFER_OVERWRITES = ("fifo", "random")
 
@@ -67,10 +67,12 @@ def _f(
     choices: tuple[str, ...] | None = None,
     range: str | None = None,
     auto: str | None = None,
+    auto_by_default: bool = True,
     resumable: bool = False,
     baselines: str | None = None,
 ) -> Any:
-    """A config field. ``auto``: the rule :func:`resolve` applies (the field defaults to AUTO);
+    """A config field. ``auto``: the rule :func:`resolve` applies to AUTO (the field's default, unless
+    ``auto_by_default`` is False: then ``default`` is, and "auto" is a value one may ask for);
     ``resumable``: ``--resume`` may change it (it does not change what is learned)."""
     metadata = {
         "help": help,
@@ -83,7 +85,7 @@ def _f(
     }
     if factory is not None:
         return field(default_factory=factory, metadata=metadata)
-    return field(default=AUTO if auto else default, metadata=metadata)
+    return field(default=AUTO if auto and auto_by_default else default, metadata=metadata)
 
 
 def _per_algo(name: str) -> str:
@@ -247,10 +249,11 @@ class AgentConfig:
     precision: str = _f(
         "fp32",
         "learner matmuls: fp32 | bf16 (autocast: every layer) | bf16-hidden (the hidden-to-hidden layers only; "
-        "inputs and outputs such as Q stay fp32) | auto (bf16-hidden where the learner's device has bf16 kernels: "
-        "a GPU from Ampere on, a CPU with AVX-512 or AMX; else fp32, since on an AVX2-only CPU a bf16 update ran "
-        "57-66x slower than fp32). Weights, optimiser and losses stay fp32",
+        "inputs and outputs such as Q stay fp32) | auto. Weights, optimiser and losses stay fp32",
         choices=PRECISIONS,
+        auto="bf16-hidden where the learner's device has bf16 kernels (a GPU from Ampere on, a CPU with AVX-512 "
+        "or AMX), else fp32: on an AVX2-only CPU a bf16 update ran 57-66x slower than fp32 (the fast preset's)",
+        auto_by_default=False,
     )
 
 
@@ -606,7 +609,7 @@ def make_config(overrides: dict[str, Any] | None = None, quiet: bool = False, sa
 
 def require_resolved(agent: AgentConfig) -> None:
     """Learners take resolved settings only: no field may still be ``auto``."""
-    if agent.precision == "auto" or any(getattr(agent, f.name) is AUTO for f in dataclasses.fields(agent)):
+    if any(getattr(agent, f.name) is AUTO for f in dataclasses.fields(agent)):
         raise ValueError("the learner needs a resolved config (herkit.core.config.resolve)")
 
 
@@ -625,7 +628,7 @@ def resolve(config: Config, horizon: int, bf16_kernels: bool | None = None) -> C
 
     target_update = pick(a.target_update, "cycle" if fetch else "actor_step")
     precision = a.precision
-    if precision == "auto":
+    if precision is AUTO:
         if bf16_kernels is None:
             from herkit.core import machine
 
@@ -732,7 +735,7 @@ def describe(config: Config) -> str:
                 default = registry.get(config.agent.algo).defaults[f.name]
                 notes.append(f"{config.agent.algo}'s default: {toml_value(default.value)}, {default.why}")
             elif meta["auto"]:
-                notes.append(f"default: {meta['auto']}")
+                notes.append(f"{'default' if f.default is AUTO else 'auto'}: {meta['auto']}")
             if meta["baselines"]:
                 notes.append(f"Baselines: {meta['baselines']}")
             lines.append(f"{setting:<34} # {'; '.join(notes)}")

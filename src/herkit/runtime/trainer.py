@@ -36,7 +36,7 @@ from herkit.agents.exploration import make_exploration
 from herkit.agents.normalizer import InputNormalizer
 from herkit.agents.policy import Policy
 from herkit.core import faults, registry
-from herkit.core.config import Config, ConfigError, resolve
+from herkit.core.config import AUTO, Config, ConfigError, resolve
 from herkit.core.envs import probe
 from herkit.core.errors import TrainingError
 from herkit.core.machine import available_cores, bf16_kernels, peak_rss_mb, resolve_device
@@ -96,7 +96,7 @@ class Trainer:
         # how the first line names the precision: "auto" says what it chose, and why where it chose fp32
         self.precision_note = (
             ""
-            if config.agent.precision != "auto"
+            if config.agent.precision is not AUTO
             else (" (auto)" if kernels else f" (auto: no bf16 kernels on this {self.device.type})")
         )
         if cfg.agent.precision != "fp32" and not kernels and world.main:
