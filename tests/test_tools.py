@@ -26,7 +26,7 @@ def test_each_program_imports_what_it_names(path, monkeypatch):
     """Runs the file's top level (its imports and definitions) without its ``__main__`` block."""
     monkeypatch.setattr(sys, "path", [str(path.parent), *sys.path])
     namespace = runpy.run_path(str(path), run_name="herkit_tools_test")
-    assert callable(namespace.get("main")) or path.name == "setup.py", f"{path.name} has no main()"
+    assert callable(namespace.get("main")), f"{path.name} has no main()"
 
 
 def test_update_bench_times_every_learner_with_multi_step_windows(tmp_path):
