@@ -54,7 +54,32 @@ def test_each_shell_program_parses_and_every_program_it_names_exists(path):
     assert not [n for n in named if not (ROOT / n).exists()], f"{path.name} names programs that are gone"
 
 
-@pytest.mark.parametrize("name", ["pnp_run_report.sh", "time_to_solve_report.sh"])
+
+
+def test_the_queue_runs_each_line_once_in_order_and_reads_the_file_again_before_each_run(tmp_path):
+    queue = tmp_path / "queue.txt"
+    (tmp_path / "a").mkdir()
+    # The first run appends a line: a queue edited while it runs takes the new line.
+    appended = f"{tmp_path}\\techo third"
+    queue.write_text(
+        f"# a comment\n{tmp_path / 'a'}\tpwd; exit 3\n\n"
+        f"{tmp_path}\techo second; printf '{appended}\\n' >> {queue}\nno tab here\n"
+    )
+    run = subprocess.run(["bash", str(ROOT / "scripts" / "queue.sh"), str(queue)], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    log = (tmp_path / "queue.txt.log").read_text().splitlines()
+    output = [line for line in log if not re.match(r"\d\d:\d\d:\d\d ", line)]
+    assert output == [str(tmp_path / "a"), "second", "third"]
+    assert any(re.match(r"\d\d:\d\d:\d\d rc=3 done: .*pwd; exit 3$", line) for line in log)
+    assert any("skipped, no tab" in line for line in log) and log[-1].endswith("queue empty")
+    assert len((tmp_path / "queue.txt.done").read_text().splitlines()) == 4
+    again = subprocess.run(["bash", str(ROOT / "scripts" / "queue.sh"), str(queue)], capture_output=True, text=True)
+    assert again.returncode == 0
+    after = (tmp_path / "queue.txt.log").read_text().splitlines()
+    assert len(after) == len(log) + 1 and after[-1].endswith("queue empty")  # nothing ran twice
+
+
+@pytest.mark.parametrize("name", ["pnp_run_report.sh", "time_to_solve_report.sh", "queue.sh"])
 def test_a_report_script_without_its_arguments_prints_its_usage_and_exits_2(name):
     done = subprocess.run(["bash", str(ROOT / "scripts" / name)], capture_output=True, text=True)
     assert done.returncode == 2
