@@ -5,6 +5,7 @@
 #   bash scripts/time_to_solve_report.sh NAME SWEEP_OUT CLOCKS BASELINE KEY [KEY ...]
 #   bash scripts/time_to_solve_report.sh push ../herkit-exp/runs/sweeps/time-to-solve-push \
 #       /tmp/tts/push.clocks.json fp32 FetchPush-v4/td3-single/s3
+#   bash scripts/time_to_solve_report.sh NAME --table BASELINE     # only redo the table and figure
 # NAME: the spec experiments/time-to-solve-NAME.toml, whose runs live in docs/results/time-to-solve-NAME
 # (clocks.json there) and whose table goes to docs/benchmarks/time-to-solve-NAME.{md,json} and
 # docs/figures/time-to-solve-NAME.png. CLOCKS: the -o OUT.clocks.json file the benchmark wrote; its
@@ -12,15 +13,19 @@
 # committed runs restored into a scratch directory, so it reads exactly what git holds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-[ $# -ge 5 ] || { sed -n 2,13p "$0"; exit 2; }
-name=$1 sweep=$2 clocks=$3 baseline=$4; shift 4
+if [ $# -eq 3 ] && [ "$2" = --table ]; then
+  name=$1 baseline=$3; set --
+else
+  [ $# -ge 5 ] || { sed -n 2,14p "$0"; exit 2; }
+  name=$1 sweep=$2 clocks=$3 baseline=$4; shift 4
+fi
 root=$PWD results=docs/results/time-to-solve-$name py="$PWD/.venv/bin/python"
 extra=()
 [ "$name" = push ] && extra=(--extra "fp32/s1=$root/docs/results/push-td3-w4-progress.csv")  # seed 1's fp32 run predates the benchmark
 for key in "$@"; do
   OMP_NUM_THREADS=1 "$py" scripts/results_store.py collect "$sweep" "$results" --run "$key"
 done
-"$py" - "$clocks" "$results/clocks.json" "$@" <<'PY'
+[ $# -eq 0 ] || "$py" - "$clocks" "$results/clocks.json" "$@" <<'PY'
 import json, sys
 new, committed, keys = json.load(open(sys.argv[1])), sys.argv[2], sys.argv[3:]
 clocks = json.load(open(committed))

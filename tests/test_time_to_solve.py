@@ -74,8 +74,121 @@ def test_mean_success_is_compared_over_the_epochs_both_runs_of_a_pair_have():
     out = time_to_solve.analyse(runs, {"fast": {1: 20.0}}, "base", 30)
     fast = out["variants"]["fast"]
     assert fast["paired"]["pairs_with_lower_mean"] == 4
-    assert not fast["protocol"]["checks"]["mean success lower in at most 3 of 5 pairs"]
+    assert not fast["protocol"]["checks"]["mean success lower in at most 3 pairs"]
     assert fast["seeds"][1]["sb3_epochs_0.9"] == pytest.approx(30.0 / 20.0)  # wall at epoch 3 over the clock
+
+
+def paired(base_curves, variant_curves, budget=10, unfinished=frozenset()):
+    runs = {
+        "base": {seed: rows(c) for seed, c in base_curves.items()},
+        "fast": {seed: rows(c) for seed, c in variant_curves.items()},
+    }
+    return time_to_solve.analyse(runs, {}, "base", budget, unfinished)["variants"]["fast"]
+
+
+@pytest.mark.parametrize(
+    "variant, passes, verdict",
+    [
+        ([7, 8, 9, 10, 10], True, False),  # median 9 against 8: exactly 1 later (but lower in all 5 pairs)
+        ([8, 9, 10, 10, 10], False, False),  # 2 later
+        ([2, 2, 3, 3, 3], True, True),  # much sooner
+        ([6, 7, 8, 9, 10], True, True),  # the same curves: no pair is lower
+    ],
+)
+def test_the_median_allows_one_epoch_later_and_any_sooner(variant, passes, verdict):
+    protocol = analyse([6, 7, 8, 9, 10], variant)["variants"]["fast"]["protocol"]
+    assert protocol["checks"]["median epoch to 0.9 at most 1 later"] is passes
+    assert protocol["may_become_default"] is verdict
+
+
+def test_a_seed_that_never_solves_ranks_after_the_budget_and_the_latest_solve():
+    # Budget 10, but a run made elsewhere solved at 14: a failure ranks at 15, after it.
+    fast = paired(
+        {1: solved_at(4), 2: solved_at(4), 3: solved_at(14, 14)},
+        {1: solved_at(4), 2: solved_at(99), 3: solved_at(99)},
+    )
+    assert fast["median_epoch_0.9_with_failures"] == 15  # of 4, 15, 15
+    assert fast["paired"]["median_epoch_0.9"] == [15, 4]
+    odd = paired({s: solved_at(3) for s in (1, 2, 3)}, {1: solved_at(3), 2: solved_at(99), 3: solved_at(99)})
+    assert odd["median_epoch_0.9_with_failures"] == 11  # budget + 1, as no solve came later
+    assert odd["seeds"][2]["epoch_0.9"] is None and odd["failed_0.9"] == 2
+
+
+def test_the_verdict_compares_medians_that_count_the_failures():
+    # Two seeds each never solve; of the solved ones the variant's median (1) is sooner, but with the
+    # failures ranked it is 9 against 4.
+    fast = paired(
+        {1: solved_at(4), 2: solved_at(4), 3: solved_at(4), 4: solved_at(99), 5: solved_at(99)},
+        {1: solved_at(1), 2: solved_at(1), 3: solved_at(9), 4: solved_at(99), 5: solved_at(99)},
+    )
+    assert fast["median_epoch_0.9"] == 1 and fast["paired"]["median_epoch_0.9"] == [9, 4]
+    checks = fast["protocol"]["checks"]
+    assert not checks["median epoch to 0.9 at most 1 later"]
+    assert checks["no more seeds failing 0.9"] and checks["mean success lower in at most 3 pairs"]
+
+
+@pytest.mark.parametrize("lower, passes", [(3, True), (4, False)])
+def test_mean_success_may_be_lower_in_three_pairs_not_four(lower, passes):
+    base = {s: [0.5, 0.95] for s in range(1, 6)}
+    fast = paired(base, {s: [0.4 if s <= lower else 0.5, 0.95] for s in range(1, 6)})
+    assert fast["paired"]["pairs_with_lower_mean"] == lower
+    assert fast["protocol"]["checks"]["mean success lower in at most 3 pairs"] is passes
+
+
+def test_a_baseline_that_went_on_past_0_9_is_compared_up_to_its_solve():
+    """A run made elsewhere (fp32 seed 1's) did not stop at 0.9: its epochs after it are not counted."""
+    base = {s: [0.2, 0.2, 0.95, 1.0, 1.0, 1.0] for s in range(1, 6)}
+    fast = paired(base, {s: [0.6, 0.6, 0.6, 0.6, 0.6, 0.95] for s in range(1, 6)})
+    assert fast["paired"]["pairs_with_lower_mean"] == 0  # 0.6 against 0.45 over epochs 1-3
+    assert fast["protocol"]["checks"]["mean success lower in at most 3 pairs"]
+    assert paired(base, base)["seeds"][1]["mean_success"] == pytest.approx(0.45)
+
+
+def test_failures_and_medians_are_counted_over_the_paired_seeds_only():
+    six = {s: solved_at(5) for s in range(1, 6)} | {6: solved_at(99)}  # the baseline's seed 6 has no pair
+    fast = paired(six, {**{s: solved_at(5) for s in range(1, 5)}, 5: solved_at(99)})
+    assert fast["paired"]["failed_0.9"] == [1, 0]  # seed 5 failed, which the baseline solved
+    assert not fast["protocol"]["checks"]["no more seeds failing 0.9"]
+    # The variant's seed 5 failed where the baseline's is still running: that pair does not count yet.
+    base = {**{s: solved_at(5) for s in (1, 2, 3, 4, 6)}, 5: [0.1, 0.2]}
+    fast = paired(base, six, unfinished=frozenset({("base", 5)}))
+    assert fast["paired"]["seeds"] == [1, 2, 3, 4, 6] and fast["paired"]["failed_0.9"] == [1, 0]
+    fast = paired(base, {s: solved_at(5) for s in range(1, 6)} | {6: solved_at(5)}, unfinished=frozenset({("base", 5)}))
+    assert fast["paired"]["seeds"] == [1, 2, 3, 4, 6] and fast["protocol"]["may_become_default"]
+
+
+def test_main_keeps_a_finished_extra_run_while_the_sweeps_own_run_of_it_is_unfinished(monkeypatch, tmp_path, capsys):
+    from herkit.runtime.logger import write_progress
+
+    def write(path, curve):
+        path.mkdir(parents=True, exist_ok=True)
+        write_progress(path / "progress.csv", rows(curve))
+
+    class Run:
+        def __init__(self, variant, seed, done):
+            self.variant, self.seed, self.name, self.done = variant, seed, f"E/{variant}/s{seed}", done
+            self.out, self.target, self.env_id = tmp_path / "runs" / variant / f"s{seed}", 10, "PointMass-v0"
+
+        def finished(self):
+            return self.done
+
+    spec_runs = [Run("base", 1, False), Run("fast", 1, True)]
+    write(spec_runs[0].out, [0.1])  # the sweep's own run of base seed 1 started, then stopped
+    write(spec_runs[1].out, solved_at(4))
+    write(tmp_path / "extra", solved_at(3))
+    spec = type("Spec", (), {"runs": spec_runs})
+    monkeypatch.setattr(time_to_solve.sweep, "load", lambda path, log: spec)
+    argv = ["tts", "s.toml", "--baseline", "base", "--no-train", "--extra", f"base/s1={tmp_path / 'extra'}"]
+    monkeypatch.setattr("sys.argv", [*argv, "-o", str(tmp_path / "out")])
+    assert time_to_solve.main() == 0
+    result = json.loads((tmp_path / "out.json").read_text())
+    base = result["variants"]["base"]
+    assert base["seeds"]["1"]["epoch_0.9"] == 3 and base["unfinished"] == []
+    assert result["variants"]["fast"]["paired"]["seeds"] == [1]
+    spec_runs[0].done = True  # once it has finished, the sweep's own run counts
+    write(spec_runs[0].out, solved_at(6))
+    assert time_to_solve.main() == 0
+    assert json.loads((tmp_path / "out.json").read_text())["variants"]["base"]["seeds"]["1"]["epoch_0.9"] == 6
 
 
 def test_env_steps_to_solve_and_a_note_where_epochs_differ_in_size():

@@ -54,8 +54,6 @@ def test_each_shell_program_parses_and_every_program_it_names_exists(path):
     assert not [n for n in named if not (ROOT / n).exists()], f"{path.name} names programs that are gone"
 
 
-
-
 def test_the_queue_runs_each_line_once_in_order_and_reads_the_file_again_before_each_run(tmp_path):
     queue = tmp_path / "queue.txt"
     (tmp_path / "a").mkdir()

@@ -16,11 +16,14 @@ published env steps to 0.9 marked where known).
     python benchmarks/time_to_solve.py SPEC --baseline fp32 --extra fp32/s1=docs/results/x-progress.csv
     python benchmarks/time_to_solve.py SPEC --baseline fp32 --variants tqc-bf16h --seeds 3 4
 
-The protocol (for a change of numerics or data): the same seeds for baseline and variant; the
-variant's median epoch to 0.9 is not later than the baseline's by more than 1 epoch (a seed that never
-gets there counts as later than any that did), no more of its seeds fail to reach 0.9, and its mean
-test success over epochs (over the epochs both runs of a pair have) is lower than its pair's in at
-most 3 of the 5 pairs.
+The protocol (for a change of numerics or data), over the paired seeds, those that both the variant
+and the baseline finished (at least 5: the specs' seeds 1-5), each run cut at its first epoch with test
+success >= 0.9 (where the protocol's runs stop; a run made elsewhere may go on): the variant's median
+epoch to 0.9 is at most 1 epoch later than the baseline's (a seed that never got there ranks after
+every seed that did, one epoch after the latest of them and after the budget); no more of its paired
+seeds fail to reach 0.9; and its mean test success, over the epochs both runs of a pair have, is lower
+than its pair's in at most 3 pairs. Runs still going or cut short are shown but neither paired nor
+counted as failing.
 """
 
 from __future__ import annotations
@@ -43,6 +46,18 @@ THRESHOLDS = (0.5, 0.9)
 def first_row_reaching(rows: list[dict[str, float]], level: float) -> dict[str, float] | None:
     """The progress row of the first epoch whose test success is >= level."""
     return next((row for row in rows if row["test/success_rate"] >= level), None)
+
+
+def to_solve(curve: list[float], level: float = THRESHOLDS[-1]) -> list[float]:
+    """The curve up to and with its first epoch >= level: where the protocol's runs stop."""
+    hit = next((i for i, x in enumerate(curve) if x >= level), None)
+    return curve if hit is None else curve[: hit + 1]
+
+
+def ranked_median(epochs: list[int | None], never: int) -> float | None:
+    """Median epoch to solve, a seed that never solved (None) ranked at ``never``."""
+    ranked = [never if e is None else e for e in epochs]
+    return statistics.median(ranked) if ranked else None
 
 
 def env_steps_per_epoch(rows: list[dict[str, float]]) -> float | None:
@@ -123,8 +138,8 @@ def analyse(
             entry["sb3_epoch_timed_s"] = timed if isinstance(timed, dict) or timed is None else {"before": timed}
             entry["finished"] = (variant, seed) not in unfinished
             entry["env_steps_per_epoch"] = env_steps_per_epoch(rows)
-            entry["mean_success"] = statistics.fmean(r["test/success_rate"] for r in rows) if rows else None
             entry["curve"] = [r["test/success_rate"] for r in rows]
+            entry["mean_success"] = statistics.fmean(to_solve(entry["curve"])) if rows else None  # up to 0.9
             entry["wall"] = [r["wall_s"] for r in rows]
             entry["env_steps"] = [r["env_steps"] for r in rows] if entry["env_steps_per_epoch"] else None
             for level in THRESHOLDS:
@@ -142,14 +157,15 @@ def analyse(
                 summary[f"range_{key}"] = [min(values), max(values)] if values else None
             summary[f"failed_{level}"] = sum(e[f"epoch_{level}"] is None and e["finished"] for e in per_seed.values())
         summary["unfinished"] = sorted(seed for seed, e in per_seed.items() if not e["finished"])
-        # Median epoch to 0.9 with failures as later than the budget (what the protocol compares).
-        ranked = [
-            e["epoch_0.9"] if e["epoch_0.9"] is not None else budget + 1
-            for e in per_seed.values()
-            if e["finished"] or e["epoch_0.9"] is not None
-        ]
-        summary["median_epoch_0.9_with_failures"] = statistics.median(ranked) if ranked else None
         out["variants"][variant] = summary
+    # A seed that never got to 0.9 ranks after every one that did (and after the budget: a run made
+    # elsewhere may have gone on longer).
+    solved = [e["epoch_0.9"] for v in out["variants"].values() for e in v["seeds"].values() if e["epoch_0.9"]]
+    never = max([budget, *solved]) + 1
+    out["never_ranked_as"] = never
+    for summary in out["variants"].values():  # over the variant's own seeds (the pairs' is below)
+        counted = [e["epoch_0.9"] for e in summary["seeds"].values() if e["finished"] or e["epoch_0.9"] is not None]
+        summary["median_epoch_0.9_with_failures"] = ranked_median(counted, never)
     base = out["variants"].get(baseline)
     for variant, summary in out["variants"].items():
         if base is None or variant == baseline:
@@ -159,20 +175,29 @@ def analyse(
         diffs, lower = {}, 0
         for seed in pairs:
             a, b = summary["seeds"][seed], base["seeds"][seed]
-            n = min(len(a["curve"]), len(b["curve"]))
-            lower += statistics.fmean(a["curve"][:n]) < statistics.fmean(b["curve"][:n])
+            mine_curve, their_curve = to_solve(a["curve"]), to_solve(b["curve"])
+            n = min(len(mine_curve), len(their_curve))
+            lower += statistics.fmean(mine_curve[:n]) < statistics.fmean(their_curve[:n])
             diffs[seed] = {
                 key: a[key] - b[key] if a[key] is not None and b[key] is not None else None
                 for key in ("epoch_0.5", "epoch_0.9", "wall_0.9_s", "sb3_epochs_0.9")
             }
-        mine, theirs = summary["median_epoch_0.9_with_failures"], base["median_epoch_0.9_with_failures"]
-        checks = {  # no median (every run unfinished): nothing shown yet, so no check passes
+        mine = ranked_median([summary["seeds"][s]["epoch_0.9"] for s in pairs], never)
+        theirs = ranked_median([base["seeds"][s]["epoch_0.9"] for s in pairs], never)
+        failed = [sum(v["seeds"][s]["epoch_0.9"] is None for s in pairs) for v in (summary, base)]
+        checks = {  # no pairs yet: nothing to compare, so no check passes
             "median epoch to 0.9 at most 1 later": mine is not None and theirs is not None and mine - theirs <= 1,
-            "no more seeds failing 0.9": summary["failed_0.9"] <= base["failed_0.9"],
-            f"mean success lower in at most 3 of {len(pairs)} pairs": lower <= 3,
+            "no more seeds failing 0.9": bool(pairs) and failed[0] <= failed[1],
+            "mean success lower in at most 3 pairs": bool(pairs) and lower <= 3,
             "5 paired seeds": len(pairs) >= 5,
         }
-        summary["paired"] = {"seeds": pairs, "differences": diffs, "pairs_with_lower_mean": lower}
+        summary["paired"] = {
+            "seeds": pairs,
+            "differences": diffs,
+            "pairs_with_lower_mean": lower,
+            "median_epoch_0.9": [mine, theirs],
+            "failed_0.9": failed,
+        }
         summary["protocol"] = {"checks": checks, "may_become_default": all(checks.values())}
         sizes = {e["env_steps_per_epoch"] for e in (*summary["seeds"].values(), *base["seeds"].values())}
         if len(sizes - {None}) > 1:  # e.g. another worker count: an epoch is not the same unit of data
@@ -212,9 +237,12 @@ def table(result: dict[str, Any]) -> str:
                 f"{fmt(e['mean_success'], '.3f')} |"
             )
         med_wall = summary["median_wall_0.9_s"]
+        failed = summary["failed_0.9"]
+        counted = f"{failed} failed, as epoch {result.get('never_ranked_as', '-')}" if failed else "0 failed"
         lines.append(
-            f"| **{variant}** | median | {fmt(summary['median_epoch_0.5'])} | {fmt(summary['median_epoch_0.9'])} "
-            f"({summary['failed_0.9']} failed) | {steps(summary['median_env_steps_0.9'])} | "
+            f"| **{variant}** | median | {fmt(summary['median_epoch_0.5'])} | "
+            f"{fmt(summary['median_epoch_0.9_with_failures'])} ({counted}) | "
+            f"{steps(summary['median_env_steps_0.9'])} | "
             f"{fmt(med_wall / 60 if med_wall else None, '.1f')} | "
             f"{fmt(summary['median_sb3_epochs_0.9'], '.1f')} | | |"
         )
@@ -222,7 +250,16 @@ def table(result: dict[str, Any]) -> str:
         if "protocol" in summary:
             checks = ", ".join(f"{k}: {'yes' if v else 'NO'}" for k, v in summary["protocol"]["checks"].items())
             verdict = "may become the default" if summary["protocol"]["may_become_default"] else "stays opt-in"
-            lines.append(f"\n{variant} vs {result['baseline']}: {checks} -> {verdict}")
+            paired = summary["paired"]
+            over = (
+                f"over seeds {', '.join(map(str, paired['seeds']))}: median epoch to 0.9 "
+                f"{fmt(paired['median_epoch_0.9'][0])} against {fmt(paired['median_epoch_0.9'][1])}, "
+                f"{paired['failed_0.9'][0]} against {paired['failed_0.9'][1]} failed, "
+                f"mean success lower in {paired['pairs_with_lower_mean']}"
+                if paired["seeds"]
+                else "no paired seeds"
+            )
+            lines.append(f"\n{variant} vs {result['baseline']} ({over}): {checks} -> {verdict}")
             if "note" in summary["protocol"]:
                 lines.append(f"({summary['protocol']['note']})")
     return "\n".join(lines)
@@ -305,9 +342,11 @@ def main(clock: Clock | None = None) -> int:
     spec = sweep.load(args.spec, log=lambda line: None)
     runs: dict[str, dict[int, list[dict[str, float]]]] = {}
     run_clocks: dict[str, dict[int, Any]] = {}
-    budget = max(r.target for r in spec.runs)
+    budget = max((r.target for r in spec.runs), default=0)
     unfinished = set()
     for run in spec.runs:
+        if (run.variant, run.seed) in extras and not run.finished():
+            continue  # the finished run made elsewhere stands until the sweep's own one has finished
         if (run.out / "progress.csv").exists():
             runs.setdefault(run.variant, {})[run.seed] = read_progress(run.out / "progress.csv")
             if not run.finished():
@@ -315,7 +354,11 @@ def main(clock: Clock | None = None) -> int:
             if run.name in clocks:
                 run_clocks.setdefault(run.variant, {})[run.seed] = clocks[run.name]
     for (variant, seed), path in extras.items():  # the sweep's own finished run wins
-        runs.setdefault(variant, {}).setdefault(seed, read_progress(path))
+        if seed not in runs.get(variant, {}):
+            rows = read_progress(path)
+            if not rows:
+                parser.error(f"--extra {variant}/s{seed}: {path} has no epochs")
+            runs.setdefault(variant, {})[seed] = rows
     result = analyse(runs, run_clocks, args.baseline, budget, frozenset(unfinished))
     result["spec"], result["clocks_s"] = str(args.spec), clocks
     text = table(result)
