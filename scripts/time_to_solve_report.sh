@@ -5,7 +5,9 @@
 #   bash scripts/time_to_solve_report.sh NAME SWEEP_OUT CLOCKS BASELINE KEY [KEY ...]
 #   bash scripts/time_to_solve_report.sh push ../herkit-exp/runs/sweeps/time-to-solve-push \
 #       /tmp/tts/push.clocks.json fp32 FetchPush-v4/td3-single/s3
-#   bash scripts/time_to_solve_report.sh NAME --table BASELINE     # only redo the table and figure
+#   bash scripts/time_to_solve_report.sh NAME --table BASELINE [AS]   # only redo the table and figure
+#   (AS: the table against another baseline, e.g. `push --table tqc-bf16h-b20 push-vs-fast` writes
+#   docs/benchmarks/time-to-solve-push-vs-fast.{md,json} and no figure)
 # NAME: the spec experiments/time-to-solve-NAME.toml, whose runs live in docs/results/time-to-solve-NAME
 # (clocks.json there) and whose table goes to docs/benchmarks/time-to-solve-NAME.{md,json} and
 # docs/figures/time-to-solve-NAME.png. CLOCKS: the -o OUT.clocks.json file the benchmark wrote; its
@@ -13,10 +15,13 @@
 # committed runs restored into a scratch directory, so it reads exactly what git holds.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if [ $# -eq 3 ] && [ "$2" = --table ]; then
-  name=$1 baseline=$3; set --
+usage() { sed -n 2,15p "$0"; exit 2; }
+if [ $# -ge 3 ] && [ "$2" = --table ]; then
+  [ $# -le 4 ] || usage
+  name=$1 baseline=$3 as=${4:-$1}; set --
 else
-  [ $# -ge 5 ] || { sed -n 2,14p "$0"; exit 2; }
+  [ $# -ge 5 ] || usage
+  as=$1
   name=$1 sweep=$2 clocks=$3 baseline=$4; shift 4
 fi
 root=$PWD results=docs/results/time-to-solve-$name py="$PWD/.venv/bin/python"
@@ -47,7 +52,11 @@ done
 cp "$results/clocks.json" "$scratch/out.clocks.json"
 (cd "$scratch" && PYTHONPATH="$root/benchmarks" OMP_NUM_THREADS=1 "$py" "$root/benchmarks/time_to_solve.py" \
   "experiments/time-to-solve-$name.toml" --baseline "$baseline" --no-train "${extra[@]}" -o out)
-cp "$scratch/out.json" "docs/benchmarks/time-to-solve-$name.json"
-cp "$scratch/out.md" "docs/benchmarks/time-to-solve-$name.md"
-cp "$scratch/out.png" "docs/figures/time-to-solve-$name.png"
-echo "wrote docs/benchmarks/time-to-solve-$name.{md,json}, docs/figures/time-to-solve-$name.png"
+cp "$scratch/out.json" "docs/benchmarks/time-to-solve-$as.json"
+cp "$scratch/out.md" "docs/benchmarks/time-to-solve-$as.md"
+if [ "$as" = "$name" ]; then
+  cp "$scratch/out.png" "docs/figures/time-to-solve-$name.png"
+  echo "wrote docs/benchmarks/time-to-solve-$name.{md,json}, docs/figures/time-to-solve-$name.png"
+else
+  echo "wrote docs/benchmarks/time-to-solve-$as.{md,json}"
+fi

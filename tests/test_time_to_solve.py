@@ -107,8 +107,8 @@ def test_a_seed_that_never_solves_ranks_after_the_budget_and_the_latest_solve():
         {1: solved_at(4), 2: solved_at(4), 3: solved_at(14, 14)},
         {1: solved_at(4), 2: solved_at(99), 3: solved_at(99)},
     )
-    assert fast["median_epoch_0.9_with_failures"] == 15  # of 4, 15, 15
-    assert fast["paired"]["median_epoch_0.9"] == [15, 4]
+    assert fast["paired"]["median_epoch_0.9"] == [15, 4] and fast["paired"]["never_ranked_as"] == 15
+    assert fast["median_epoch_0.9_with_failures"] == 11  # its own seeds alone: none later than the budget
     odd = paired({s: solved_at(3) for s in (1, 2, 3)}, {1: solved_at(3), 2: solved_at(99), 3: solved_at(99)})
     assert odd["median_epoch_0.9_with_failures"] == 11  # budget + 1, as no solve came later
     assert odd["seeds"][2]["epoch_0.9"] is None and odd["failed_0.9"] == 2
@@ -144,12 +144,26 @@ def test_a_baseline_that_went_on_past_0_9_is_compared_up_to_its_solve():
     assert paired(base, base)["seeds"][1]["mean_success"] == pytest.approx(0.45)
 
 
+def test_a_third_variant_does_not_change_how_a_pairs_failures_rank():
+    """Six pairs: the variant at 9 on five seeds and failing one, the baseline at 2, 2, 2 and failing 3
+    (budget 10, a failure ranks 11: medians 9 against 6.5). Another variant's run solved at epoch 20
+    must not move this pair's failures to 21 (which would give 9 against 11.5)."""
+    base = {s: solved_at(2) for s in (1, 2, 3)} | {s: solved_at(99) for s in (4, 5, 6)}
+    fast = {s: solved_at(9) for s in range(1, 6)} | {6: solved_at(99)}
+    runs = {"base": {s: rows(c) for s, c in base.items()}, "fast": {s: rows(c) for s, c in fast.items()}}
+    alone = time_to_solve.analyse(runs, {}, "base", 10)["variants"]["fast"]
+    assert alone["paired"]["median_epoch_0.9"] == [9, 6.5] and alone["paired"]["never_ranked_as"] == 11
+    runs["long"] = {1: rows(solved_at(20, 20))}
+    beside = time_to_solve.analyse(runs, {}, "base", 10)["variants"]["fast"]
+    assert beside["paired"] == alone["paired"] and not beside["protocol"]["may_become_default"]
+
+
 def test_failures_and_medians_are_counted_over_the_paired_seeds_only():
     six = {s: solved_at(5) for s in range(1, 6)} | {6: solved_at(99)}  # the baseline's seed 6 has no pair
     fast = paired(six, {**{s: solved_at(5) for s in range(1, 5)}, 5: solved_at(99)})
     assert fast["paired"]["failed_0.9"] == [1, 0]  # seed 5 failed, which the baseline solved
     assert not fast["protocol"]["checks"]["no more seeds failing 0.9"]
-    # The variant's seed 5 failed where the baseline's is still running: that pair does not count yet.
+    # The variant's seed 6 failed; the baseline's seed 5 is still running: that pair does not count yet.
     base = {**{s: solved_at(5) for s in (1, 2, 3, 4, 6)}, 5: [0.1, 0.2]}
     fast = paired(base, six, unfinished=frozenset({("base", 5)}))
     assert fast["paired"]["seeds"] == [1, 2, 3, 4, 6] and fast["paired"]["failed_0.9"] == [1, 0]

@@ -54,10 +54,13 @@ def to_solve(curve: list[float], level: float = THRESHOLDS[-1]) -> list[float]:
     return curve if hit is None else curve[: hit + 1]
 
 
-def ranked_median(epochs: list[int | None], never: int) -> float | None:
-    """Median epoch to solve, a seed that never solved (None) ranked at ``never``."""
-    ranked = [never if e is None else e for e in epochs]
-    return statistics.median(ranked) if ranked else None
+def ranked_medians(groups: list[list[int | None]], budget: int) -> tuple[list[float | None], int]:
+    """Median epoch to solve of each group of seeds, compared with each other: a seed that never solved
+    (None) ranks after every seed of the groups that did and after the budget (a run made elsewhere may
+    have gone on longer). Returns the medians and the rank given to a failure."""
+    never = max([budget, *(e for group in groups for e in group if e is not None)]) + 1
+    medians = [statistics.median([never if e is None else e for e in group]) if group else None for group in groups]
+    return medians, never
 
 
 def env_steps_per_epoch(rows: list[dict[str, float]]) -> float | None:
@@ -157,15 +160,10 @@ def analyse(
                 summary[f"range_{key}"] = [min(values), max(values)] if values else None
             summary[f"failed_{level}"] = sum(e[f"epoch_{level}"] is None and e["finished"] for e in per_seed.values())
         summary["unfinished"] = sorted(seed for seed, e in per_seed.items() if not e["finished"])
+        # Over the variant's own seeds, for the table; the verdict compares the paired seeds' (below).
+        counted = [e["epoch_0.9"] for e in per_seed.values() if e["finished"] or e["epoch_0.9"] is not None]
+        (summary["median_epoch_0.9_with_failures"],), summary["never_ranked_as"] = ranked_medians([counted], budget)
         out["variants"][variant] = summary
-    # A seed that never got to 0.9 ranks after every one that did (and after the budget: a run made
-    # elsewhere may have gone on longer).
-    solved = [e["epoch_0.9"] for v in out["variants"].values() for e in v["seeds"].values() if e["epoch_0.9"]]
-    never = max([budget, *solved]) + 1
-    out["never_ranked_as"] = never
-    for summary in out["variants"].values():  # over the variant's own seeds (the pairs' is below)
-        counted = [e["epoch_0.9"] for e in summary["seeds"].values() if e["finished"] or e["epoch_0.9"] is not None]
-        summary["median_epoch_0.9_with_failures"] = ranked_median(counted, never)
     base = out["variants"].get(baseline)
     for variant, summary in out["variants"].items():
         if base is None or variant == baseline:
@@ -182,8 +180,9 @@ def analyse(
                 key: a[key] - b[key] if a[key] is not None and b[key] is not None else None
                 for key in ("epoch_0.5", "epoch_0.9", "wall_0.9_s", "sb3_epochs_0.9")
             }
-        mine = ranked_median([summary["seeds"][s]["epoch_0.9"] for s in pairs], never)
-        theirs = ranked_median([base["seeds"][s]["epoch_0.9"] for s in pairs], never)
+        (mine, theirs), never = ranked_medians(
+            [[v["seeds"][s]["epoch_0.9"] for s in pairs] for v in (summary, base)], budget
+        )
         failed = [sum(v["seeds"][s]["epoch_0.9"] is None for s in pairs) for v in (summary, base)]
         checks = {  # no pairs yet: nothing to compare, so no check passes
             "median epoch to 0.9 at most 1 later": mine is not None and theirs is not None and mine - theirs <= 1,
@@ -197,6 +196,7 @@ def analyse(
             "pairs_with_lower_mean": lower,
             "median_epoch_0.9": [mine, theirs],
             "failed_0.9": failed,
+            "never_ranked_as": never,
         }
         summary["protocol"] = {"checks": checks, "may_become_default": all(checks.values())}
         sizes = {e["env_steps_per_epoch"] for e in (*summary["seeds"].values(), *base["seeds"].values())}
@@ -212,7 +212,7 @@ def analyse(
 def table(result: dict[str, Any]) -> str:
     lines = [
         "| variant | seed | epoch 0.5 | epoch 0.9 | env steps to 0.9 | wall 0.9 (min) | SB3 epochs to 0.9 "
-        "| SB3 epoch (s): mean (before / after) | mean success |",
+        "| SB3 epoch (s): mean (before / after) | mean success (to 0.9) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
 
@@ -238,7 +238,7 @@ def table(result: dict[str, Any]) -> str:
             )
         med_wall = summary["median_wall_0.9_s"]
         failed = summary["failed_0.9"]
-        counted = f"{failed} failed, as epoch {result.get('never_ranked_as', '-')}" if failed else "0 failed"
+        counted = f"{failed} failed, as epoch {summary['never_ranked_as']}" if failed else "0 failed"
         lines.append(
             f"| **{variant}** | median | {fmt(summary['median_epoch_0.5'])} | "
             f"{fmt(summary['median_epoch_0.9_with_failures'])} ({counted}) | "
