@@ -57,24 +57,36 @@ def test_each_shell_program_parses_and_every_program_it_names_exists(path):
 def test_the_queue_runs_each_line_once_in_order_and_reads_the_file_again_before_each_run(tmp_path):
     queue = tmp_path / "queue.txt"
     (tmp_path / "a").mkdir()
-    # The first run appends a line: a queue edited while it runs takes the new line.
+    # The second run appends a line: a queue edited while it runs takes the new line. The fourth is a
+    # prefix of the third, which has run by then (done lines match whole lines only), and ends in CRLF.
     appended = f"{tmp_path}\\techo third"
     queue.write_text(
-        f"# a comment\n{tmp_path / 'a'}\tpwd; exit 3\n\n"
+        f"# a comment\n  # an indented one\n{tmp_path / 'a'}\tpwd; exit 3\n\n"
         f"{tmp_path}\techo second; printf '{appended}\\n' >> {queue}\nno tab here\n"
+        f"{tmp_path}\techo $UNSET_VARIABLE_OF_NOBODY fourth; false | true; read x || echo no stdin\r\n"
     )
-    run = subprocess.run(["bash", str(ROOT / "scripts" / "queue.sh"), str(queue)], capture_output=True, text=True)
+    queue_sh = ["bash", str(ROOT / "scripts" / "queue.sh"), str(queue)]
+    run = subprocess.run(queue_sh, capture_output=True, text=True, input="eaten?\n", timeout=60)
     assert run.returncode == 0, run.stderr
-    log = (tmp_path / "queue.txt.log").read_text().splitlines()
+    log = (tmp_path / "queue.txt.log").read_bytes().decode().split("\n")[:-1]  # as written: a CR shows
     output = [line for line in log if not re.match(r"\d\d:\d\d:\d\d ", line)]
-    assert output == [str(tmp_path / "a"), "second", "third"]
-    assert any(re.match(r"\d\d:\d\d:\d\d rc=3 done: .*pwd; exit 3$", line) for line in log)
+    assert output == [str(tmp_path / "a"), "second", "fourth", "no stdin", "third"]
+    assert [int(m.group(1)) for m in map(re.compile(r"\d\d:\d\d:\d\d rc=(\d+) ").match, log) if m] == [3, 0, 0, 0]
     assert any("skipped, no tab" in line for line in log) and log[-1].endswith("queue empty")
-    assert len((tmp_path / "queue.txt.done").read_text().splitlines()) == 4
-    again = subprocess.run(["bash", str(ROOT / "scripts" / "queue.sh"), str(queue)], capture_output=True, text=True)
+    assert len((tmp_path / "queue.txt.done").read_text().splitlines()) == 5
+    again = subprocess.run(queue_sh, capture_output=True, text=True, timeout=60)
     assert again.returncode == 0
     after = (tmp_path / "queue.txt.log").read_text().splitlines()
     assert len(after) == len(log) + 1 and after[-1].endswith("queue empty")  # nothing ran twice
+    with queue.open("a") as f:
+        f.write(f"{tmp_path / 'a'}\tpwd; exit 3 # again\n")  # holds a line that ran, but is a new line
+    subprocess.run(queue_sh, capture_output=True, text=True, timeout=60)
+    assert (
+        (tmp_path / "queue.txt.log")
+        .read_text()
+        .splitlines()[-2]
+        .endswith("rc=3 done: " + f"{tmp_path / 'a'}\tpwd; exit 3 # again")
+    )
 
 
 @pytest.mark.parametrize("name", ["pnp_run_report.sh", "time_to_solve_report.sh", "queue.sh"])
