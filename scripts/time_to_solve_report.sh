@@ -21,8 +21,7 @@ if [ $# -ge 3 ] && [ "$2" = --table ]; then
   name=$1 baseline=$3 as=${4:-$1}; set --
 else
   [ $# -ge 5 ] || usage
-  as=$1
-  name=$1 sweep=$2 clocks=$3 baseline=$4; shift 4
+  name=$1 as=$1 sweep=$2 clocks=$3 baseline=$4; shift 4
 fi
 root=$PWD results=docs/results/time-to-solve-$name py="$PWD/.venv/bin/python"
 extra=()

@@ -57,8 +57,9 @@ def test_each_shell_program_parses_and_every_program_it_names_exists(path):
 def test_the_queue_runs_each_line_once_in_order_and_reads_the_file_again_before_each_run(tmp_path):
     queue = tmp_path / "queue.txt"
     (tmp_path / "a").mkdir()
-    # The second run appends a line: a queue edited while it runs takes the new line. The fourth is a
-    # prefix of the third, which has run by then (done lines match whole lines only), and ends in CRLF.
+    # The second run appends a line: a queue edited while it runs takes the new line. The last line
+    # ends in CRLF, reads an unset variable and stdin, and pipes into true (none of the runner's
+    # shell options or its stdin reach the command).
     appended = f"{tmp_path}\\techo third"
     queue.write_text(
         f"# a comment\n  # an indented one\n{tmp_path / 'a'}\tpwd; exit 3\n\n"
