@@ -42,6 +42,9 @@ def test_a_spec_that_cannot_run_is_one_line(tmp_path):
     with pytest.raises(SpecError, match="cannot read"):
         load_spec(tmp_path / "missing.toml")
     assert generality.main([str(bad), "-o", str(tmp_path / "out")]) == 2
+    good = ROOT / "experiments" / "generality.toml"
+    assert generality.main([str(good), "-o", str(tmp_path / "none"), "--no-train"]) == 2  # was a traceback
+    assert not (tmp_path / "none").exists()
     bad.write_text('[envs.a]\nid = "PointGoal-v0"\nsteps = 10\n[learners.x]\nkind = "herkit"\nseed = 4\ncycles = 2\n')
     with pytest.raises(SpecError, match="learners.x sets cycles, seed, which the benchmark sets"):
         load_spec(bad)

@@ -411,6 +411,8 @@ def _main(args: argparse.Namespace) -> int:
             if code:
                 print(f"  failed with status {code}; the next run goes on", flush=True)
     table = summarise(spec, args.out)
+    if not table:
+        raise SpecError(f"no finished runs under {args.out} (each run writes ENV/LEARNER/sSEED/curve.csv there)")
     text = render(table)
     print(text)
     (args.out / "generality.txt").write_text(text + "\n")
