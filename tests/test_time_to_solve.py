@@ -260,6 +260,8 @@ def test_an_unfinished_run_is_shown_but_neither_fails_nor_pairs():
     assert not only_running["variants"]["new"]["protocol"]["may_become_default"]
     counted = time_to_solve.analyse(runs, {}, "base", 30)["variants"]["fast"]  # as a finished run: it failed
     assert counted["failed_0.9"] == 1 and counted["paired"]["seeds"] == [1, 2, 3, 4, 5]
+    empty = time_to_solve.analyse({**runs, "fast": {**runs["fast"], 5: []}}, {}, "base", 30)["variants"]["fast"]
+    assert empty["unfinished"] == [5] and empty["paired"]["seeds"] == [1, 2, 3, 4]  # no epoch: not a pair (was a crash)
 
 
 def test_the_clock_is_the_mean_of_the_timings_before_and_after_a_run_where_both_exist():

@@ -130,7 +130,7 @@ def analyse(
 ) -> dict[str, Any]:
     """Per-variant summaries, paired differences and the protocol's verdict. ``clocks``: each run's SB3
     epoch (seconds, or {"before": s, "after": s}). Runs in ``unfinished`` (variant, seed) are still
-    going or were cut short: shown, but not counted as failing to get there."""
+    going or were cut short: shown, but not counted as failing to get there; so is a run with no epoch."""
     out: dict[str, Any] = {"variants": {}, "baseline": baseline, "budget_epochs": budget}
     for variant, seeds in runs.items():
         per_seed = {}
@@ -139,7 +139,7 @@ def analyse(
             clock = clock_seconds(timed)
             entry: dict[str, Any] = {"epochs_run": len(rows), "sb3_epoch_s": clock}
             entry["sb3_epoch_timed_s"] = timed if isinstance(timed, dict) or timed is None else {"before": timed}
-            entry["finished"] = (variant, seed) not in unfinished
+            entry["finished"] = bool(rows) and (variant, seed) not in unfinished
             entry["env_steps_per_epoch"] = env_steps_per_epoch(rows)
             entry["curve"] = [r["test/success_rate"] for r in rows]
             entry["mean_success"] = statistics.fmean(to_solve(entry["curve"])) if rows else None  # up to 0.9
