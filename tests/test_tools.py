@@ -90,7 +90,7 @@ def test_the_queue_runs_each_line_once_in_order_and_reads_the_file_again_before_
     )
 
 
-@pytest.mark.parametrize("name", ["pnp_run_report.sh", "time_to_solve_report.sh", "queue.sh"])
+@pytest.mark.parametrize("name", ["run_report.sh", "time_to_solve_report.sh", "queue.sh"])
 def test_a_report_script_without_its_arguments_prints_its_usage_and_exits_2(name):
     done = subprocess.run(["bash", str(ROOT / "scripts" / name)], capture_output=True, text=True)
     assert done.returncode == 2
