@@ -352,3 +352,30 @@ def test_run_sweep_keeps_a_resumed_runs_first_timing_and_times_a_restarted_one_a
         "E/v/s2": {"before": 72.0, "after": 73.0},
     }
     assert time_to_solve.clock_seconds(clocks["E/v/s1"]) == 50.5  # before and after, not the resumption
+
+
+def test_the_median_rows_wall_steps_and_sb3_epochs_count_a_failure_as_later_than_any_solve():
+    # seeds 1-5 solve at epochs 4, 5, 6 and two never do (budget 10): the middle seed of the five is a
+    # solve at 6, where the solved seeds alone (4, 5, 6) would put the median at 5
+    runs = {"base": {s: rows(solved_at(e)) for s, e in enumerate([4, 5, 6, 11, 11], 1)}}
+    clocks = {"base": {s: 10.0 for s in range(1, 6)}}  # an SB3 epoch of 10 s: one herkit epoch
+    base = time_to_solve.analyse(runs, clocks, "base", 10)["variants"]["base"]
+    assert base["median_wall_0.9_s"] == 50.0 and base["median_wall_0.9_s_with_failures"] == 60.0
+    assert base["median_sb3_epochs_0.9_with_failures"] == 6.0
+    assert "| **base** | median | 6 | 6 (2 failed, as epoch 11) | - | 1.0 | 6.0 | | |" in time_to_solve.table(
+        {"variants": {"base": base}, "baseline": "base"}
+    )
+    most_fail = {"base": {s: rows(solved_at(e)) for s, e in enumerate([4, 11, 11], 1)}}
+    base = time_to_solve.analyse(most_fail, {}, "base", 10)["variants"]["base"]
+    assert base["median_wall_0.9_s_with_failures"] is None and base["median_wall_0.9_s"] == 40.0
+    assert "| median | never | 11 (2 failed, as epoch 11) | - | never | - | | |" in time_to_solve.table(
+        {"variants": {"base": base}, "baseline": "base"}
+    )
+    running = {"base": {1: rows(solved_at(4)), 2: rows([0.1])}}  # seed 2 unfinished: not a failure
+    base = time_to_solve.analyse(running, {}, "base", 10, frozenset({("base", 2)}))["variants"]["base"]
+    assert base["median_wall_0.9_s_with_failures"] == 40.0
+    # a seed that solved without a clock (a run made elsewhere) is left out of the SB3 epochs, not failed
+    runs = {"base": {s: rows(solved_at(e)) for s, e in enumerate([4, 5, 6, 7, 11], 1)}}
+    clocks = {"base": {s: 10.0 for s in range(2, 6)}}
+    base = time_to_solve.analyse(runs, clocks, "base", 10)["variants"]["base"]
+    assert base["median_sb3_epochs_0.9_with_failures"] == 6.5 and base["median_wall_0.9_s_with_failures"] == 60.0

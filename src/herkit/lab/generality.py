@@ -36,6 +36,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
+from herkit.lab.solve import median_or_never
+
 THRESHOLDS = (0.5, 0.9)
 KINDS = ("herkit", "sb3-td3", "sb3-tqc")
 # Set by the benchmark for every learner: one thread, the seed, the budget, and for herkit an epoch of
@@ -270,16 +272,6 @@ def summarise_run(curve: list[dict[str, float]]) -> dict[str, Any]:
     out["steps"] = curve[-1]["env_steps"] if curve else 0
     out["wall"] = curve[-1]["wall_s"] if curve else 0
     return out
-
-
-def median_or_never(values: list[float | None]) -> float | None:
-    """The median, a seed that never got there counting as later than any that did; None if most never did."""
-    ranked = sorted(values, key=lambda v: math.inf if v is None else v)
-    half = len(ranked) // 2
-    if len(ranked) % 2:
-        return ranked[half]
-    low, high = (ranked[half - 1], ranked[half]) if ranked else (None, None)
-    return None if low is None or high is None else (low + high) / 2
 
 
 def summarise(spec: dict[str, Any], out: Path) -> dict[str, Any]:

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 from collections.abc import Callable
@@ -41,11 +42,37 @@ from herkit.runtime.logger import read_progress
 from herkit.runtime.rundir import RunDir
 
 THRESHOLDS = (0.5, 0.9)
+# The table's median row: each cell's key, the level whose epoch says if a seed got there, and the
+# entry without which a run has no such measure (no env_steps column, no clock): such runs are left out.
+MEDIAN_CELLS = {
+    "epoch_0.5": (0.5, None),
+    "env_steps_0.9": (0.9, "env_steps_per_epoch"),
+    "wall_0.9_s": (0.9, None),
+    "sb3_epochs_0.9": (0.9, "sb3_epoch_s"),
+}
+
+
+def median_seeds(summary: dict[str, Any], key: str) -> list[dict[str, Any]]:
+    """The seeds a median row's cell counts: those with the measure that got there or finished."""
+    level, needs = MEDIAN_CELLS[key]
+    seeds = summary["seeds"].values()
+    return [e for e in seeds if (needs is None or e[needs]) and (e["finished"] or e[f"epoch_{level}"] is not None)]
 
 
 def first_row_reaching(rows: list[dict[str, float]], level: float) -> dict[str, float] | None:
     """The progress row of the first epoch whose test success is >= level."""
     return next((row for row in rows if row["test/success_rate"] >= level), None)
+
+
+def median_or_never(values: list[float | None]) -> float | None:
+    """The median, a seed that never got there (None) counting as later than any that did; None where
+    the median falls on such a seed."""
+    ranked = sorted(values, key=lambda v: math.inf if v is None else v)
+    half = len(ranked) // 2
+    if len(ranked) % 2:
+        return ranked[half]
+    low, high = (ranked[half - 1], ranked[half]) if ranked else (None, None)
+    return None if low is None or high is None else (low + high) / 2
 
 
 def to_solve(curve: list[float], level: float = THRESHOLDS[-1]) -> list[float]:
@@ -163,6 +190,8 @@ def analyse(
         # Over the variant's own seeds, for the table; the verdict compares the paired seeds' (below).
         counted = [e["epoch_0.9"] for e in per_seed.values() if e["finished"] or e["epoch_0.9"] is not None]
         (summary["median_epoch_0.9_with_failures"],), summary["never_ranked_as"] = ranked_medians([counted], budget)
+        for key in MEDIAN_CELLS:  # the table's median row: a failure (None) ranked after every solve
+            summary[f"median_{key}_with_failures"] = median_or_never([e[key] for e in median_seeds(summary, key)])
         out["variants"][variant] = summary
     base = out["variants"].get(baseline)
     for variant, summary in out["variants"].items():
@@ -209,6 +238,12 @@ def analyse(
     return out
 
 
+def median_cell(summary: dict[str, Any], key: str, show: Callable[[Any], str]) -> str:
+    """A median row's cell: "never" where a seed that never got there is the median."""
+    value = summary[f"median_{key}_with_failures"]
+    return "never" if value is None and any(e[key] is None for e in median_seeds(summary, key)) else show(value)
+
+
 def table(result: dict[str, Any]) -> str:
     lines = [
         "| variant | seed | epoch 0.5 | epoch 0.9 | env steps to 0.9 | wall 0.9 (min) | SB3 epochs to 0.9 "
@@ -236,15 +271,15 @@ def table(result: dict[str, Any]) -> str:
                 f"{fmt(e['sb3_epochs_0.9'], '.1f')} | {clock} | "
                 f"{fmt(e['mean_success'], '.3f')} |"
             )
-        med_wall = summary["median_wall_0.9_s"]
         failed = summary["failed_0.9"]
         counted = f"{failed} failed, as epoch {summary['never_ranked_as']}" if failed else "0 failed"
+
         lines.append(
-            f"| **{variant}** | median | {fmt(summary['median_epoch_0.5'])} | "
+            f"| **{variant}** | median | {median_cell(summary, 'epoch_0.5', fmt)} | "
             f"{fmt(summary['median_epoch_0.9_with_failures'])} ({counted}) | "
-            f"{steps(summary['median_env_steps_0.9'])} | "
-            f"{fmt(med_wall / 60 if med_wall else None, '.1f')} | "
-            f"{fmt(summary['median_sb3_epochs_0.9'], '.1f')} | | |"
+            f"{median_cell(summary, 'env_steps_0.9', steps)} | "
+            f"{median_cell(summary, 'wall_0.9_s', lambda x: fmt(x / 60 if x is not None else None, '.1f'))} | "
+            f"{median_cell(summary, 'sb3_epochs_0.9', lambda x: fmt(x, '.1f'))} | | |"
         )
     for variant, summary in result["variants"].items():
         if "protocol" in summary:
