@@ -273,7 +273,6 @@ def table(result: dict[str, Any]) -> str:
             )
         failed = summary["failed_0.9"]
         counted = f"{failed} failed, as epoch {summary['never_ranked_as']}" if failed else "0 failed"
-
         lines.append(
             f"| **{variant}** | median | {median_cell(summary, 'epoch_0.5', fmt)} | "
             f"{fmt(summary['median_epoch_0.9_with_failures'])} ({counted}) | "
