@@ -8,8 +8,8 @@
 # 0.5 and 0.9, mean Q, wall), then collect (progress.csv, config.json, policy.pt into RESULTS/KEY),
 # 100 fresh episodes (RESULTS/evaluation.json), the breakdown on 200 episodes (PickAndPlace: lift by
 # target height, RESULTS/breakdown.json; Slide: by target distance, RESULTS/slide-breakdown.json),
-# PickAndPlace's gripper hold on 40 (printed) and the critic against its policy's returns on 40
-# (RESULTS/q_bias.json). Run from the repository root; the evaluations run one thread each, niced, so
+# PickAndPlace's gripper hold on 40 (RESULTS/gripper_hold.json) and the critic against its policy's
+# returns on 40 (RESULTS/q_bias.json). Run from the repository root; the evaluations run one thread each, niced, so
 # that the queue's next run keeps its cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -37,7 +37,7 @@ PY
   case $key in
     FetchPickAndPlace-*)
       run "$py" scripts/pnp_breakdown.py "$results/$key/policy.pt" --episodes 200 --json "$results/breakdown.json"
-      run "$py" scripts/gripper_hold.py "$results/$key/policy.pt" --episodes 40 ;;
+      run "$py" scripts/gripper_hold.py "$results/$key/policy.pt" --episodes 40 --json "$results/gripper_hold.json" ;;
     FetchSlide-*)
       run "$py" scripts/slide_breakdown.py "$results/$key/policy.pt" --episodes 200 --json "$results/slide-breakdown.json" ;;
     *) echo "run_report: no breakdown for ${key%%/*} (FetchPickAndPlace or FetchSlide)" >&2 ;;
