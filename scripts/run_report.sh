@@ -9,8 +9,8 @@
 # 100 fresh episodes (RESULTS/evaluation.json), the breakdown on 200 episodes (PickAndPlace: lift by
 # target height, RESULTS/breakdown.json; Slide: by target distance, RESULTS/slide-breakdown.json),
 # PickAndPlace's gripper hold on 40 (RESULTS/gripper_hold.json) and the critic against its policy's
-# returns on 40 (RESULTS/q_bias.json). Run from the repository root; the evaluations run one thread each, niced, so
-# that the queue's next run keeps its cores.
+# returns on 40 (RESULTS/q_bias.json). Run from the repository root; the evaluations run one thread
+# each, niced, so that the queue's next run keeps its cores.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 [ $# -ge 3 ] || { sed -n 2,13p "$0"; exit 2; }
