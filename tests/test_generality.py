@@ -110,3 +110,34 @@ def test_a_small_benchmark_runs_herkit_and_sb3_writes_their_curves_and_skips_the
     before = (out / "runs/Point/hk/s1/curve.csv").stat().st_mtime_ns
     assert generality.main([str(spec), "-o", str(out)]) == 0  # finished runs are skipped
     assert (out / "runs/Point/hk/s1/curve.csv").stat().st_mtime_ns == before
+
+
+def test_the_table_gives_each_cell_from_its_seeds_median_and_the_curves_round_trip(tmp_path):
+    spec = {"envs": {"E": {}}, "learners": {"L": {}}, "seeds": [1, 2, 3]}
+    curves = {
+        1: curve((1000, 10, 0.1), (2000, 20, 0.2), (3000, 30, 0.2)),  # never 0.5
+        2: curve((1000, 12, 0.6), (2000, 24, 0.95), (3000, 36, 1.0)),
+        3: curve((1000, 11, 0.5), (2000, 22, 0.7), (3000, 33, 0.9)),
+    }
+    for seed, points in curves.items():
+        path = generality.run_dir(tmp_path, "E", "L", seed) / "curve.csv"
+        path.parent.mkdir(parents=True)
+        generality.write_curve(path, points)
+        assert generality.read_curve(path) == points
+    entry = generality.summarise(spec, tmp_path)["E/L"]
+    assert (entry["runs"][2]["steps"], entry["runs"][2]["wall"]) == (3000, 36)  # the last test point
+    median = entry["median"]
+    # 0.5 at 1000 / 1000 / never (12 s and 11 s): the middle seed is at 1000 steps and, by wall, 12 s
+    assert (median["steps_0.5"], median["wall_0.5"]) == (1000, 12)
+    assert (median["steps_0.9"], median["wall_0.9"]) == (3000, 33)  # 2000, 3000, never: 3000, 33 s
+    assert median["final"] == 0.9 and median["last3"] == pytest.approx(0.7)  # medians, not means (.7, .7)
+    row = "| E | L | 3 | 1k | 3k | 12 | 33 | 0.90 | 0.70 | s1 never 0.20, s2 2k 1.00, s3 3k 0.90 |"
+    assert row in generality.render(generality.summarise(spec, tmp_path))
+
+
+def test_a_spec_without_a_benchmark_table_gets_three_seeds_tests_every_5000_steps_on_20_episodes(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text('[envs.E]\nid = "X-v0"\nsteps = 10\n[learners.L]\nkind = "herkit"\n')
+    spec = load_spec(path)
+    assert (spec["seeds"], spec["eval_every"], spec["test_episodes"]) == ([1, 2, 3], 5000, 20)
+    assert generality.eval_every({"eval_every": 400}, spec) == 400 and generality.eval_every({}, spec) == 5000

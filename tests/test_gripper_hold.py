@@ -68,3 +68,52 @@ def test_json_keeps_the_file_s_other_policies(tmp_path, monkeypatch):
     saved = json.loads(out.read_text())
     assert saved["other/policy.pt"] == {"lifted_steps": 0}
     assert saved["a/policy.pt"]["lifted_steps"] == 3 and saved["a/policy.pt"]["mean"] == pytest.approx(-0.4)
+
+
+class RisingStarts(Lift):
+    """Lift, but episode i starts 10 cm higher than episode i - 1 (the block's start is per episode), and
+    the time limit truncates after ``truncates`` steps if set."""
+
+    def __init__(self, truncates: int | None = None) -> None:
+        super().__init__()
+        self.episode, self.truncates = -1, truncates
+
+    def obs(self) -> dict:
+        return {"achieved_goal": np.array([0.0, 0.0, 0.40 + 0.1 * self.episode + 0.01 * self.t]), "t": self.t}
+
+    def reset(self, seed: int) -> tuple:
+        self.episode += 1
+        return super().reset(seed)
+
+    def step(self, action: np.ndarray) -> tuple:
+        obs, reward, terminated, _, info = super().step(action)
+        return obs, reward, terminated, self.truncates is not None and self.t >= self.truncates, info
+
+
+def test_each_episode_is_measured_from_its_own_start_and_ends_where_the_env_truncates_it():
+    holds = hold_commands(RisingStarts(), gripper_is_minus_t, horizon=6, episodes=2, seed=0)
+    assert holds.tolist() == pytest.approx([-0.3, -0.4, -0.5] * 2)  # not every step of episode 2
+    truncated = hold_commands(RisingStarts(truncates=4), gripper_is_minus_t, horizon=6, episodes=1, seed=0)
+    assert truncated.tolist() == pytest.approx([-0.3])
+
+
+def test_a_command_at_the_bound_s_threshold_counts_as_at_the_bound():
+    assert summarise(np.array([-0.999, -0.5]), episodes=1, seed=0)["share_at_bound"] == 0.5
+
+
+def test_json_replaces_a_policy_s_old_entry(tmp_path, monkeypatch):
+    class Spec:
+        horizon, env_kwargs = 6, {}
+
+    class Policy:
+        env_id, spec = "stub", Spec()
+
+        def __call__(self, obs: dict) -> np.ndarray:
+            return gripper_is_minus_t(obs)
+
+    monkeypatch.setattr(gripper_hold, "load_policy", lambda path: Policy())
+    monkeypatch.setattr(gripper_hold, "make_env", lambda env_id, kwargs: Lift())
+    out = tmp_path / "hold.json"
+    out.write_text(json.dumps({"a/policy.pt": {"lifted_steps": 0}}))
+    assert gripper_hold.main(["a/policy.pt", "--episodes", "1", "--json", str(out)]) == 0
+    assert json.loads(out.read_text())["a/policy.pt"]["lifted_steps"] == 3  # the rerun's numbers

@@ -155,3 +155,14 @@ def test_collect_marks_done_a_run_the_sweep_left_interrupted_once_it_has_all_its
     assert runs["E/student/s1"] == {"state": "done", "message": "finished outside the sweep (20 epochs)", "seed": 1}
     assert runs["E/student/s2"] == {**stale, "seed": 2}
     assert runs["E/student/s3"] == {**stale, "seed": 3}
+
+
+def test_a_run_counts_as_stopped_at_its_level_by_its_last_row_and_an_empty_log_has_no_epochs(tmp_path):
+    from herkit.lab.results import epochs_of
+
+    went_back = kept_run(tmp_path, "E/dipped/s1", epochs=2, target=30, stop_at_success=0.9)
+    (went_back / "progress.csv").write_text("epoch,test/success_rate\n1,0.95\n2,0.5\n")  # resumed past its solve?
+    assert not finished_since(went_back)  # as SweepRun.finished: the run stops at the epoch that reached it
+    empty = kept_run(tmp_path, "E/empty/s1", epochs=0, target=3)
+    (empty / "progress.csv").write_text("")
+    assert epochs_of(empty) == (0, 3) and not finished_since(empty)

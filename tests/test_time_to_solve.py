@@ -379,3 +379,40 @@ def test_the_median_rows_wall_steps_and_sb3_epochs_count_a_failure_as_later_than
     clocks = {"base": {s: 10.0 for s in range(2, 6)}}
     base = time_to_solve.analyse(runs, clocks, "base", 10)["variants"]["base"]
     assert base["median_sb3_epochs_0.9_with_failures"] == 6.5 and base["median_wall_0.9_s_with_failures"] == 60.0
+
+
+def test_a_curve_is_cut_at_its_first_epoch_at_the_level_itself():
+    assert time_to_solve.to_solve([0.2, 0.9, 0.95]) == [0.2, 0.9]  # 0.9 counts as solved, not only above it
+    assert time_to_solve.to_solve([0.2, 0.5]) == [0.2, 0.5]  # never solved: the whole curve
+
+
+def test_mean_success_is_compared_over_the_shorter_run_of_a_pair():
+    # The baseline solves at epoch 2; over epochs 1-2 the variant (.6, .6) is ahead of it (0, .95: .475).
+    # Over its own six epochs (mean .358) it would be behind: the comparison stops at the shorter run.
+    base = {s: [0.0, 0.95] for s in range(1, 6)}
+    fast = paired(base, {s: [0.6, 0.6, 0.0, 0.0, 0.0, 0.95] for s in range(1, 6)}, budget=10)
+    assert fast["paired"]["pairs_with_lower_mean"] == 0
+
+
+def test_an_unfinished_run_that_already_solved_counts_in_the_medians():
+    runs = {"base": {1: rows(solved_at(4)), 2: rows(solved_at(5)), 3: rows(solved_at(6)), 4: rows([0.2, 0.95])}}
+    base = time_to_solve.analyse(runs, {}, "base", 10, frozenset({("base", 4)}))["variants"]["base"]
+    assert base["unfinished"] == [4]  # stopped by hand after its solve: still a solve at epoch 2
+    assert base["median_epoch_0.9_with_failures"] == 4.5 and base["median_epoch_0.5_with_failures"] == 4.5
+
+
+def test_the_ranges_span_the_seeds_and_each_level_fails_on_its_own():
+    out = analyse([7, 7, 8, 8, 9], [7, 7, 8, 8, 9])["variants"]["fast"]
+    assert out["range_epoch_0.9"] == [7, 9] and out["range_wall_0.9_s"] == [35.0, 45.0]
+    half = time_to_solve.analyse({"base": {1: rows([0.6] * 10)}}, {}, "base", 10)["variants"]["base"]
+    assert (half["failed_0.5"], half["failed_0.9"]) == (0, 1)  # at 0.6 for the whole budget
+
+
+def test_the_table_puts_each_level_and_the_mean_in_its_column_and_says_the_verdict():
+    out = time_to_solve.analyse({"base": {1: rows([0.2, 0.6, 0.95, 0.1])}}, {}, "base", 10)
+    assert "| base | 1 | 2 | 3 | - | 0.5 | - | - | 0.583 |" in time_to_solve.table(out)  # mean of .2, .6, .95
+    text = time_to_solve.table(analyse([6, 7, 8, 9, 10], [8, 9, 10, 10, 10]))
+    assert "over seeds 1, 2, 3, 4, 5: median epoch to 0.9 10 against 8, 0 against 0 failed" in text
+    assert "median epoch to 0.9 at most 1 later: NO, no more seeds failing 0.9: yes" in text
+    assert text.endswith("-> stays opt-in")
+    assert time_to_solve.table(analyse([6, 7, 8, 9, 10], [6, 7, 8, 9, 10])).endswith("-> may become the default")
