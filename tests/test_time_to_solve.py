@@ -416,3 +416,10 @@ def test_the_table_puts_each_level_and_the_mean_in_its_column_and_says_the_verdi
     assert "median epoch to 0.9 at most 1 later: NO, no more seeds failing 0.9: yes" in text
     assert text.endswith("-> stays opt-in")
     assert time_to_solve.table(analyse([6, 7, 8, 9, 10], [6, 7, 8, 9, 10])).endswith("-> may become the default")
+
+
+def test_a_variant_with_no_finished_pair_passes_no_check():
+    runs = {"base": {1: rows(solved_at(4))}, "new": {1: rows([0.1])}}  # its one run still going
+    new = time_to_solve.analyse(runs, {}, "base", 10, frozenset({("new", 1)}))["variants"]["new"]
+    checks = new["protocol"]["checks"]
+    assert not any(checks.values())  # 0 failures against 0 and 0 lower pairs pass nothing without a pair
