@@ -33,6 +33,23 @@ def gripper_is_minus_t(obs: dict) -> np.ndarray:
     return np.array([0.0, 0.0, 0.0, -0.1 * obs["t"]])
 
 
+@pytest.fixture
+def stub_policy(monkeypatch):
+    """main() loads a policy whose gripper command is -0.1 t, 6 steps an episode, on the Lift stub."""
+
+    class Spec:
+        horizon, env_kwargs = 6, {}
+
+    class Policy:
+        env_id, spec = "stub", Spec()
+
+        def __call__(self, obs: dict) -> np.ndarray:
+            return gripper_is_minus_t(obs)
+
+    monkeypatch.setattr(gripper_hold, "load_policy", lambda path: Policy())
+    monkeypatch.setattr(gripper_hold, "make_env", lambda env_id, kwargs: Lift())
+
+
 def test_the_command_is_read_at_the_steps_whose_observation_has_the_object_up():
     env = Lift()
     holds = hold_commands(env, gripper_is_minus_t, horizon=6, episodes=2, seed=50)
@@ -50,18 +67,7 @@ def test_the_summary_gives_the_share_at_the_bound_and_nothing_for_a_policy_that_
     assert summarise(np.array([]), episodes=3, seed=7) == {"episodes": 3, "seed": 7, "lifted_steps": 0}
 
 
-def test_json_keeps_the_file_s_other_policies(tmp_path, monkeypatch):
-    class Spec:
-        horizon, env_kwargs = 6, {}
-
-    class Policy:
-        env_id, spec = "stub", Spec()
-
-        def __call__(self, obs: dict) -> np.ndarray:
-            return gripper_is_minus_t(obs)
-
-    monkeypatch.setattr(gripper_hold, "load_policy", lambda path: Policy())
-    monkeypatch.setattr(gripper_hold, "make_env", lambda env_id, kwargs: Lift())
+def test_json_keeps_the_file_s_other_policies(tmp_path, stub_policy):
     out = tmp_path / "hold.json"
     out.write_text(json.dumps({"other/policy.pt": {"lifted_steps": 0}}))
     assert gripper_hold.main(["a/policy.pt", "--episodes", "1", "--json", str(out)]) == 0
@@ -101,18 +107,7 @@ def test_a_command_at_the_bound_s_threshold_counts_as_at_the_bound():
     assert summarise(np.array([-0.999, -0.5]), episodes=1, seed=0)["share_at_bound"] == 0.5
 
 
-def test_json_replaces_a_policy_s_old_entry(tmp_path, monkeypatch):
-    class Spec:
-        horizon, env_kwargs = 6, {}
-
-    class Policy:
-        env_id, spec = "stub", Spec()
-
-        def __call__(self, obs: dict) -> np.ndarray:
-            return gripper_is_minus_t(obs)
-
-    monkeypatch.setattr(gripper_hold, "load_policy", lambda path: Policy())
-    monkeypatch.setattr(gripper_hold, "make_env", lambda env_id, kwargs: Lift())
+def test_json_replaces_a_policy_s_old_entry(tmp_path, stub_policy):
     out = tmp_path / "hold.json"
     out.write_text(json.dumps({"a/policy.pt": {"lifted_steps": 0}}))
     assert gripper_hold.main(["a/policy.pt", "--episodes", "1", "--json", str(out)]) == 0
