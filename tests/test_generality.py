@@ -141,3 +141,56 @@ def test_a_spec_without_a_benchmark_table_gets_three_seeds_tests_every_5000_step
     spec = load_spec(path)
     assert (spec["seeds"], spec["eval_every"], spec["test_episodes"]) == ([1, 2, 3], 5000, 20)
     assert generality.eval_every({"eval_every": 400}, spec) == 400 and generality.eval_every({}, spec) == 5000
+
+
+@pytest.mark.parametrize(("budget", "kept"), [(4000, [2000, 4000]), (1000, [2000])])
+def test_one_herkit_run_trains_with_the_learners_settings_and_keeps_the_test_points_within_the_budget(
+    tmp_path, monkeypatch, budget, kept
+):
+    """run_one on a herkit learner: herkit.train gets the learner's settings (not its kind or title) and the
+    schedule that tests it every eval_every steps; the curve keeps the test points up to the budget itself
+    (the first one always), and run.json names the run."""
+    import types
+
+    import herkit
+    from herkit.runtime import policies
+
+    calls = []
+
+    def train(env_id, out, **kwargs):
+        calls.append((env_id, kwargs))
+        out.mkdir(parents=True)
+        (out / "config.json").write_text("{}")
+        (out / "progress.csv").write_text("epoch\n")
+        rows = [{"env_steps": s, "wall_s": s / 100, "test/success_rate": s / 10_000} for s in (2000, 4000, 6000)]
+        return types.SimpleNamespace(rows=rows)
+
+    monkeypatch.setattr(herkit, "train", train)
+    monkeypatch.setattr(policies, "export_policy", lambda run, which, to: Path(to).write_bytes(b"policy"))
+    spec = {
+        "envs": {"P": {"id": "tests.goal_envs:PointMass-v0", "steps": budget, "eval_every": 2000}},
+        "learners": {"L": {"kind": "herkit", "title": "a title", "algo": "td3", "workers": 1, "polyak": 0.9}},
+        "seeds": [1],
+        "test_episodes": 20,
+        "eval_every": 2000,
+    }
+    generality.run_one(spec, "P", "L", 7, tmp_path)
+    [(env_id, kwargs)] = calls
+    assert env_id == "tests.goal_envs:PointMass-v0"
+    assert {k: kwargs[k] for k in ("algo", "workers", "polyak", "seed", "threads")} == {
+        "algo": "td3",
+        "workers": 1,
+        "polyak": 0.9,
+        "seed": 7,
+        "threads": 1,
+    }
+    assert "kind" not in kwargs and "title" not in kwargs and "env_kwargs" not in kwargs
+    # PointMass: 50-step episodes, 2 a cycle with one worker: 2000 steps an epoch is 20 cycles
+    assert (kwargs["cycles"], kwargs["test_rollouts"]) == (20, 20)
+    assert kwargs["callback"]({"env_steps": budget - 1}, None) and not kwargs["callback"]({"env_steps": budget}, None)
+    where = generality.run_dir(tmp_path, "P", "L", 7)
+    assert [p["env_steps"] for p in generality.read_curve(where / "curve.csv")] == kept  # the first one always
+    meta = json.loads((where / "run.json").read_text())
+    assert (meta["seed"], meta["learner"]["polyak"], meta["env"]["steps"]) == (7, 0.9, budget)
+    assert (where / "policy.pt").read_bytes() == b"policy" and (where / "progress.csv").exists()
+    assert not (where / "run").exists()  # the scratch run directory is gone
