@@ -16,11 +16,13 @@ from herkit.core.config import (
     make_config,
     require_resolved,
     resolve,
+    return_span,
 )
+from herkit.core.spec import EnvSpec
 
 
 def test_defaults_are_the_paper_recipe():
-    c = resolve(make_config(), horizon=50)
+    c = resolve(make_config(), 50)
     assert (c.agent.hidden_size, c.agent.hidden_layers, c.agent.actor_lr, c.agent.critic_lr) == (256, 3, 1e-3, 1e-3)
     assert (c.agent.polyak, c.agent.action_l2, c.agent.clip_obs, c.agent.clip_norm) == (0.95, 1.0, 200.0, 5.0)
     assert c.agent.gamma == pytest.approx(0.98)
@@ -164,6 +166,41 @@ def test_goal_envs_beyond_fetch_get_one_worker_and_targets_moved_5_percent_at_ea
     assert resolve(make_config({"env_id": "FetchPush-v4", "target_update": "actor_step"}), 50).agent.polyak == 0.995
     assert resolve(make_config({"env_id": env_id, "target_update": "actor_step"}), 50).agent.polyak == 0.95
     assert make_config().agent.gamma is AUTO and resolve(make_config(), 50).resolved
+
+
+def test_the_span_of_returns_is_the_horizon_for_rewards_of_minus_one_and_one_reward_for_a_success_that_ends_it():
+    assert return_span((-1.0, 0.0), False, 0.98) == pytest.approx(50)  # Fetch: [-50, 0]
+    assert return_span((-1.0, 0.0), False, 1 - 1 / 16) == pytest.approx(16)  # BitFlip
+    assert return_span((-1.0, 0.0), True, 1 - 1 / 16) == pytest.approx(16)  # never reached: -16; at once: 0
+    assert return_span((0.0, 1.0), True, 1 - 1 / 300) == pytest.approx(1)  # PointMaze: [0, 1]
+    assert return_span((0.0, 1.0), False, 1 - 1 / 300) == pytest.approx(300)  # a success paid at every step
+
+
+def env(env_id, horizon, reward_range=(-1.0, 0.0), ends_on_success=False):
+    return EnvSpec(env_id, 4, 2, 2, 1.0, horizon, reward_range=reward_range, ends_on_success=ends_on_success)
+
+
+def test_off_fetch_the_action_penalty_is_lowered_where_the_returns_span_less_than_ten_and_never_raised():
+    """Baselines' 1.0 against Fetch's Q in [-50, 0]; the generality benchmark: PointMaze (Q in [0, 1]) does
+    not learn at 1.0 and does at 0.1 and 0.02, BitFlip (16 steps) learns better at 1.0 than at 0.32."""
+    maze = env("PointMaze_UMaze-v3", 300, (0.0, 1.0), ends_on_success=True)
+    for algo, l2 in (("td3", 0.1), ("ddpg", 0.1), ("sac", 0.0), ("tqc", 0.0)):
+        assert resolve(make_config({"env_id": maze.env_id, "algo": algo}), maze).agent.action_l2 == pytest.approx(l2)
+    short = env(maze.env_id, 100, (0.0, 1.0), ends_on_success=True)  # the span, not the horizon
+    assert resolve(make_config({"env_id": maze.env_id}), short).agent.action_l2 == pytest.approx(0.1)
+    for horizon in (16, 50, 100):  # BitFlip, PointMass and HandReach, BlockRotateZ: rewards -1 / 0 keep 1.0
+        for ends in (False, True):
+            spec = env("tests.goal_envs:BitFlip-v0", horizon, ends_on_success=ends)
+            assert resolve(make_config({"env_id": spec.env_id}), spec).agent.action_l2 == 1.0
+    assert resolve(make_config({"env_id": "tests.goal_envs:BitFlip-v0"}), 5).agent.action_l2 == pytest.approx(0.5)
+    small = env("tests.goal_envs:BitFlip-v0", 16, (-0.1, 0.0))
+    assert resolve(make_config({"env_id": small.env_id}), small).agent.action_l2 == pytest.approx(0.16)
+    assert resolve(make_config({"env_id": maze.env_id, "action_l2": 0.5}), maze).agent.action_l2 == 0.5  # asked for
+    # the paper's Fetch tasks keep Baselines' penalty whatever their rewards
+    fetch = env("FetchPush-v4", 10, (0.0, 1.0), ends_on_success=True)
+    assert resolve(make_config({"env_id": fetch.env_id}), fetch).agent.action_l2 == 1.0
+    assert "the span of its returns" in describe(resolve(make_config({"env_id": maze.env_id}), maze))
+    assert "the span of its returns" not in describe(resolve(make_config({"env_id": fetch.env_id}), fetch))
 
 
 @pytest.mark.parametrize(

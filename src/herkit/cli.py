@@ -243,7 +243,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             config = make_config({**(load_file(args.config) if args.config else {}), **overrides})
             if args.print_config:
                 spec, _ = probe(config.env.env_id, config.env.env_kwargs)
-                print(describe(resolve(config, spec.horizon)))
+                print(describe(resolve(config, spec)))
                 return 0
             run = api.start(config, overrides, argv=args.argv, echo=say)
     except Interrupted as stopped:  # herkit.train said where its checkpoint is and how to continue

@@ -1,8 +1,9 @@
 """Configuration: frozen dataclasses, one help line per field.
 
 The defaults are the paper's recipe (its section VI) with OpenAI Baselines' HER
-semantics, on the paper's Fetch tasks; other goal envs get one worker and targets
-moved at every actor step (the generality benchmark's finding). Some defaults depend
+semantics, on the paper's Fetch tasks; other goal envs get one worker, targets
+moved at every actor step and an action penalty lowered where their returns span little (the
+generality benchmark's findings). Some defaults depend
 on the env or on other settings (gamma from the horizon, 10 cycles and 1 worker on
 FetchReach, the TD3 switches); such a field
 holds ``AUTO`` until :func:`resolve` fills it, and only resolved configs reach the
@@ -30,6 +31,7 @@ from typing import Any
 
 from herkit.core import registry
 from herkit.core.errors import HerkitError
+from herkit.core.spec import EnvSpec
 
 REPLAY_STRATEGIES = ("future", "futureactual", "final", "episode", "none")
 DEVICES = ("auto", "cpu", "cuda")
@@ -86,6 +88,14 @@ def _f(
     if factory is not None:
         return field(default_factory=factory, metadata=metadata)
     return field(default=AUTO if auto and auto_by_default else default, metadata=metadata)
+
+
+L2_OFF_FETCH = (
+    "on an env that is not one of the paper's Fetch tasks x min(1, the span of its returns / 10): Baselines' "
+    "penalty weighs 1/50 of Fetch's Q range [-50, 0]; where the returns span less than 10 it is lowered in "
+    "proportion (PointMaze, whose success pays 1 once and ends the episode: Q in [0, 1], 0.1; the generality "
+    "benchmark)"
+)
 
 
 def _per_algo(name: str) -> str:
@@ -185,7 +195,8 @@ class AgentConfig:
         baselines="polyak",
     )
     action_l2: float = _f(
-        None, "weight of the L2 penalty on (action / max_action) in the actor loss", auto=_per_algo("action_l2"),
+        None, "weight of the L2 penalty on (action / max_action) in the actor loss",
+        auto=f"{_per_algo('action_l2')}; {L2_OFF_FETCH}",
         range=NON_NEGATIVE, baselines="action_l2",
     )  # fmt: skip
     clip_obs: float = _f(
@@ -620,10 +631,14 @@ def require_resolved(agent: AgentConfig) -> None:
         raise ValueError("the learner needs a resolved config (herkit.core.config.resolve)")
 
 
-def resolve(config: Config, horizon: int, bf16_kernels: bool | None = None) -> Config:
+def resolve(config: Config, env: EnvSpec | int, bf16_kernels: bool | None = None) -> Config:
     """Fill every AUTO field from the env and the other settings; validate; return a concrete Config.
-    ``bf16_kernels``: whether the learner's device has bf16 kernels (``precision = "auto"`` needs it);
-    None asks this machine about ``train.device`` (:func:`herkit.core.machine.bf16_kernels`)."""
+    ``env``: the env's spec (:func:`herkit.core.envs.probe`), or its horizon alone for an env with Fetch's
+    rewards (-1 / 0, no end on success). ``bf16_kernels``: whether the learner's device has bf16 kernels
+    (``precision = "auto"`` needs it); None asks this machine about ``train.device``
+    (:func:`herkit.core.machine.bf16_kernels`)."""
+    if isinstance(env, int):
+        env = EnvSpec(config.env.env_id, 0, 0, 0, 1.0, env)
     validate(config)
     a, t = config.agent, config.train
     algo = registry.get(a.algo)
@@ -641,13 +656,18 @@ def resolve(config: Config, horizon: int, bf16_kernels: bool | None = None) -> C
 
             bf16_kernels = machine.bf16_kernels(machine.resolve_device(t.device))
         precision = "bf16-hidden" if bf16_kernels else "fp32"
+    gamma = pick(a.gamma, 1.0 - 1.0 / env.horizon)
+    per_algo = {name: pick(getattr(a, name), algo.defaults[name].value) for name in registry.PER_ALGO}
+    if a.action_l2 is AUTO and not fetch:
+        scale = min(1.0, return_span(env.reward_range, env.ends_on_success, gamma) / L2_SPAN)
+        per_algo["action_l2"] = per_algo["action_l2"] * scale
     agent = dataclasses.replace(
         a,
         precision=precision,
-        gamma=pick(a.gamma, 1.0 - 1.0 / horizon),
+        gamma=gamma,
         target_update=target_update,
         polyak=pick(a.polyak, 0.995 if fetch and target_update == "actor_step" else 0.95),
-        **{name: pick(getattr(a, name), algo.defaults[name].value) for name in registry.PER_ALGO},
+        **per_algo,
     )
     train = dataclasses.replace(
         t,
@@ -658,6 +678,20 @@ def resolve(config: Config, horizon: int, bf16_kernels: bool | None = None) -> C
     assert resolved.resolved, "a field marked auto has no rule in resolve()"
     validate(resolved)
     return resolved
+
+
+L2_SPAN = 10.0  # off Fetch, Baselines' action penalty is kept where the returns span at least this much
+
+
+def return_span(reward_range: tuple[float, float], ends_on_success: bool, gamma: float) -> float:
+    """How far apart the discounted returns of the best and the worst episode lie, the scale of Q:
+    Fetch's rewards of -1 / 0 over 1 / (1 - gamma) = 50 steps give 50; an env whose success pays its
+    reward once and ends the episode (PointMaze with continuing_task=False: 0 / 1) gives 1, whatever
+    its horizon."""
+    low, high = reward_range
+    horizon = 1.0 / (1.0 - gamma)
+    best = high if ends_on_success else high * horizon
+    return abs(best - low * horizon)
 
 
 def paper_task(env_id: str) -> bool:
@@ -747,6 +781,8 @@ def describe(config: Config) -> str:
             if f.name in registry.PER_ALGO and config.agent.algo in registry.names():
                 default = registry.get(config.agent.algo).defaults[f.name]
                 notes.append(f"{config.agent.algo}'s default: {toml_value(default.value)}, {default.why}")
+                if f.name == "action_l2" and not paper_task(config.env.env_id):
+                    notes.append(L2_OFF_FETCH)
             elif meta["auto"]:
                 notes.append(f"{'default' if f.default is AUTO else 'auto'}: {meta['auto']}")
             if meta["baselines"]:

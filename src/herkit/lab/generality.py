@@ -99,9 +99,10 @@ def herkit_schedule(env: dict[str, Any], settings: dict[str, Any], spec: dict[st
     from herkit.core.envs import probe, register_envs
 
     register_envs()
-    horizon = probe(env["id"], env.get("kwargs"))[0].horizon
+    env_spec = probe(env["id"], env.get("kwargs"))[0]
+    horizon = env_spec.horizon
     overrides = {k: v for k, v in settings.items() if k != "kind"}
-    config = resolve(make_config({**overrides, "env_id": env["id"]}), horizon)
+    config = resolve(make_config({**overrides, "env_id": env["id"]}), env_spec)
     per_cycle = config.train.workers * config.train.rollouts_per_worker * horizon
     every = eval_every(env, spec)
     if every % per_cycle or spec["test_episodes"] % config.train.workers:

@@ -143,7 +143,7 @@ def start(
         refuse_existing_run(run_dir)
         if world.size == 1 and config.train.processes > 1:
             spec, _ = probe(config.env.env_id, config.env.env_kwargs)  # bad settings fail here, not in every rank
-            resolve(config, spec.horizon)
+            resolve(config, spec)
             return _relaunch(config.train.processes, ["train", *as_argv(overrides), "--out", str(run_dir)], run_dir)
         with contextlib.ExitStack() as held:
             trainer = Trainer(config, run_dir, world=world, echo=echo)

@@ -89,7 +89,7 @@ class Trainer:
             config = dataclasses.replace(config, train=dataclasses.replace(config.train, processes=world.size))
         self.device = resolve_device(distributed.device_for(world, config.train.device))
         kernels = bf16_kernels(self.device)
-        self.config = cfg = resolve(config, self.spec.horizon, bf16_kernels=kernels)
+        self.config = cfg = resolve(config, self.spec, bf16_kernels=kernels)
         t = cfg.train
         self.world, self.paths = world, RunDir(run_dir)
         self.echo = echo if world.main else lambda _: None
