@@ -332,7 +332,7 @@ def plot(spec: dict[str, Any], out: Path, figure: Path) -> None:
     if not envs:
         return
     fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 3.4), squeeze=False)
-    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    colours = plt.get_cmap("tab20").colors  # a colour a learner: specs hold more than 10
     legend: dict[str, Any] = {}  # one entry a learner, from whichever panel it first appears in
     for ax, env_name in zip(axes[0], envs, strict=True):
         for index, learner_name in enumerate(spec["learners"]):
@@ -342,9 +342,10 @@ def plot(spec: dict[str, Any], out: Path, figure: Path) -> None:
                     continue
                 curve = read_curve(path)
                 steps = [r["env_steps"] / 1000 for r in curve]
-                (line,) = ax.plot(steps, [r["success"] for r in curve], color=colours[index % 10], lw=1, alpha=0.8)
+                colour = colours[index % len(colours)]
+                (line,) = ax.plot(steps, [r["success"] for r in curve], color=colour, lw=1, alpha=0.8)
                 legend.setdefault(learner_name, line)
-        ax.set_title(spec["envs"][env_name]["id"].split(":")[-1], fontsize=10)
+        ax.set_title(f"{env_name} ({spec['envs'][env_name]['id'].split(':')[-1]})", fontsize=9)  # BitFlip twice
         ax.set_xlabel("env steps (thousands)")
         ax.set_ylim(-0.02, 1.02)
         ax.grid(alpha=0.3)
