@@ -179,3 +179,13 @@ def test_where_the_cpu_has_no_bf16_kernels_the_fast_preset_runs_fp32_and_a_named
     there = herkit.train("FetchReach-v4", preset="fast", epochs=0, out=tmp_path / "there", **TINY)
     assert there.config.agent.precision == "bf16-hidden"
     assert "bf16-hidden (auto), preset fast" in capsys.readouterr().out
+
+
+def test_a_run_on_an_env_whose_returns_span_one_trains_with_the_lowered_action_penalty(tmp_path):
+    """The Trainer resolves the defaults from the env's probe (rewards, end on success), not its horizon
+    alone: PointMaze without continuing gets 0.1 (Q in [0, 1]), recorded in config.json."""
+    kwargs = {"continuing_task": False}
+    run = herkit.train("PointMaze_UMaze-v3", env_kwargs=kwargs, epochs=0, out=tmp_path / "run", verbose=False, **TINY)
+    assert run.config.agent.action_l2 == 0.1 and run.config.agent.target_update == "actor_step"
+    saved = json.loads((tmp_path / "run" / "config.json").read_text())["config"]["agent"]
+    assert saved["action_l2"] == 0.1

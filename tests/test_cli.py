@@ -154,6 +154,20 @@ def test_print_config_gives_an_env_beyond_fetch_its_own_defaults_with_their_reas
     assert main(["train", "--print-config", "--env", "FetchPush-v4"]) == 0
     fetch = {x.split(" = ")[0]: x for x in capsys.readouterr().out.splitlines() if " = " in x}
     assert fetch["target_update"].startswith('target_update = "cycle"') and fetch["workers"].startswith("workers = 4 ")
+    assert fetch["action_l2"].startswith("action_l2 = 1.0 ") and lines["action_l2"].startswith("action_l2 = 1.0 ")
+
+
+def test_print_config_lowers_the_action_penalty_of_an_env_whose_returns_span_less_than_ten(capsys):
+    """PointMaze without continuing: a success pays 1 once and ends the episode, so Q lies in [0, 1]; the
+    CLI reads that from the env (its probe), not only its horizon."""
+    kwargs = ["--env-kwargs", '{"continuing_task": false}']
+    assert main(["train", "--print-config", "--env", "PointMaze_UMaze-v3", *kwargs]) == 0
+    line = next(x for x in capsys.readouterr().out.splitlines() if x.startswith("action_l2 = "))
+    assert line.startswith("action_l2 = 0.1 ") and "the span of its returns" in line
+    assert main(["train", "--print-config", "--env", "PointMaze_UMaze-v3"]) == 0  # continuing: 1 at every step
+    assert next(x for x in capsys.readouterr().out.splitlines() if x.startswith("action_l2 = ")).startswith(
+        "action_l2 = 1.0 "
+    )
 
 
 def test_print_config_shows_the_smoothed_dimensions(capsys):

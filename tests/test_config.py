@@ -195,12 +195,18 @@ def test_off_fetch_the_action_penalty_is_lowered_where_the_returns_span_less_tha
     assert resolve(make_config({"env_id": "tests.goal_envs:BitFlip-v0"}), 5).agent.action_l2 == pytest.approx(0.5)
     small = env("tests.goal_envs:BitFlip-v0", 16, (-0.1, 0.0))
     assert resolve(make_config({"env_id": small.env_id}), small).agent.action_l2 == pytest.approx(0.16)
-    assert resolve(make_config({"env_id": maze.env_id, "action_l2": 0.5}), maze).agent.action_l2 == 0.5  # asked for
+    for asked in (0.5, 1.0):  # asked for: kept, Baselines' 1.0 included
+        assert resolve(make_config({"env_id": maze.env_id, "action_l2": asked}), maze).agent.action_l2 == asked
+    # the span comes from the resolved gamma, not the horizon: 5 steps at gamma 0.95 span 20
+    assert resolve(make_config({"env_id": "tests.goal_envs:BitFlip-v0", "gamma": 0.95}), 5).agent.action_l2 == 1.0
+    assert resolve(make_config({"env_id": "tests.goal_envs:BitFlip-v0"}), 3).agent.action_l2 == 0.3  # exactly
     # the paper's Fetch tasks keep Baselines' penalty whatever their rewards
     fetch = env("FetchPush-v4", 10, (0.0, 1.0), ends_on_success=True)
     assert resolve(make_config({"env_id": fetch.env_id}), fetch).agent.action_l2 == 1.0
     assert "the span of its returns" in describe(resolve(make_config({"env_id": maze.env_id}), maze))
     assert "the span of its returns" not in describe(resolve(make_config({"env_id": fetch.env_id}), fetch))
+    soft = resolve(make_config({"env_id": maze.env_id, "algo": "sac"}), maze)
+    assert "the span of its returns" not in describe(soft)  # nothing to scale
 
 
 @pytest.mark.parametrize(

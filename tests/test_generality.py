@@ -168,8 +168,12 @@ def test_one_herkit_run_trains_with_the_learners_settings_and_keeps_the_test_poi
     monkeypatch.setattr(herkit, "train", train)
     monkeypatch.setattr(policies, "export_policy", lambda run, which, to: Path(to).write_bytes(b"policy"))
     spec = {
-        "envs": {"P": {"id": "tests.goal_envs:PointMass-v0", "steps": budget, "eval_every": 2000}},
-        "learners": {"L": {"kind": "herkit", "title": "a title", "algo": "td3", "workers": 1, "polyak": 0.9}},
+        "envs": {
+            "P": {"id": "tests.goal_envs:PointMass-v0", "steps": budget, "eval_every": 2000, "kwargs": {"dims": 3}}
+        },
+        "learners": {
+            "L": {"kind": "herkit", "title": "a title", "algo": "td3", "workers": 1, "polyak": 0.9, "action_l2": 0.1}
+        },
         "seeds": [1],
         "test_episodes": 20,
         "eval_every": 2000,
@@ -177,14 +181,16 @@ def test_one_herkit_run_trains_with_the_learners_settings_and_keeps_the_test_poi
     generality.run_one(spec, "P", "L", 7, tmp_path)
     [(env_id, kwargs)] = calls
     assert env_id == "tests.goal_envs:PointMass-v0"
-    assert {k: kwargs[k] for k in ("algo", "workers", "polyak", "seed", "threads")} == {
+    schedule = {"cycles", "test_rollouts", "out", "epochs", "verbose", "callback"}
+    assert {k: v for k, v in kwargs.items() if k not in schedule} == {
         "algo": "td3",
         "workers": 1,
         "polyak": 0.9,
+        "action_l2": 0.1,
         "seed": 7,
         "threads": 1,
+        "env_kwargs": {"dims": 3},
     }
-    assert "kind" not in kwargs and "title" not in kwargs and "env_kwargs" not in kwargs
     # PointMass: 50-step episodes, 2 a cycle with one worker: 2000 steps an epoch is 20 cycles
     assert (kwargs["cycles"], kwargs["test_rollouts"]) == (20, 20)
     assert kwargs["callback"]({"env_steps": budget - 1}, None) and not kwargs["callback"]({"env_steps": budget}, None)

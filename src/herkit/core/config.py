@@ -637,8 +637,8 @@ def resolve(config: Config, env: EnvSpec | int, bf16_kernels: bool | None = None
     rewards (-1 / 0, no end on success). ``bf16_kernels``: whether the learner's device has bf16 kernels
     (``precision = "auto"`` needs it); None asks this machine about ``train.device``
     (:func:`herkit.core.machine.bf16_kernels`)."""
-    if isinstance(env, int):
-        env = EnvSpec(config.env.env_id, 0, 0, 0, 1.0, env)
+    if not isinstance(env, EnvSpec):  # a horizon (an int, or numpy's)
+        env = EnvSpec(config.env.env_id, 0, 0, 0, 1.0, int(env))
     validate(config)
     a, t = config.agent, config.train
     algo = registry.get(a.algo)
@@ -659,7 +659,8 @@ def resolve(config: Config, env: EnvSpec | int, bf16_kernels: bool | None = None
     gamma = pick(a.gamma, 1.0 - 1.0 / env.horizon)
     per_algo = {name: pick(getattr(a, name), algo.defaults[name].value) for name in registry.PER_ALGO}
     if a.action_l2 is AUTO and not fetch:
-        scale = min(1.0, return_span(env.reward_range, env.ends_on_success, gamma) / L2_SPAN)
+        # rounded: a 3-step env's span is 3.0000000000000004, and its penalty should read 0.3
+        scale = round(min(1.0, return_span(env.reward_range, env.ends_on_success, gamma) / L2_SPAN), 9)
         per_algo["action_l2"] = per_algo["action_l2"] * scale
     agent = dataclasses.replace(
         a,
@@ -781,7 +782,7 @@ def describe(config: Config) -> str:
             if f.name in registry.PER_ALGO and config.agent.algo in registry.names():
                 default = registry.get(config.agent.algo).defaults[f.name]
                 notes.append(f"{config.agent.algo}'s default: {toml_value(default.value)}, {default.why}")
-                if f.name == "action_l2" and not paper_task(config.env.env_id):
+                if f.name == "action_l2" and default.value and not paper_task(config.env.env_id):
                     notes.append(L2_OFF_FETCH)
             elif meta["auto"]:
                 notes.append(f"{'default' if f.default is AUTO else 'auto'}: {meta['auto']}")
