@@ -24,6 +24,7 @@ class PointGoalEnv(gym.Env):
         success_key: str | None = "is_success",  # "success" as gymnasium-robotics' mazes; None: not reported
         vectorised: bool = True,
         dims: int = 2,
+        pays_on_success: bool = False,  # rewards 1 / 0 (PointMaze's) instead of 0 / -1 (Fetch's)
     ):
         box = spaces.Box(-np.inf, np.inf, (dims,), np.float64)
         self.observation_space = spaces.Dict({"observation": box, "achieved_goal": box, "desired_goal": box})
@@ -31,17 +32,21 @@ class PointGoalEnv(gym.Env):
         self.dims = dims
         self.distance_threshold, self.terminate_on_success, self.speed = distance_threshold, terminate_on_success, speed
         self.terminate_at_step, self.steps, self.success_key = terminate_at_step, 0, success_key
-        self.vectorised = vectorised
+        self.vectorised, self.pays_on_success = vectorised, pays_on_success
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         distance = np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal), axis=-1)
         if not self.vectorised:  # a mistake users make: one reward for the whole batch
-            return -(distance.max() > self.distance_threshold).astype(np.float32)
-        return -(distance > self.distance_threshold).astype(np.float32)
+            distance = distance.max()
+        reached = (distance <= self.distance_threshold).astype(np.float32)
+        return reached if self.pays_on_success else reached - 1.0
 
     def compute_terminated(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> bool:
         """gymnasium-robotics' GoalEnv API: herkit reads from it whether the env ends episodes on success."""
-        return self.terminate_on_success and bool(self.compute_reward(achieved_goal, desired_goal, info) == 0.0)
+        return self.terminate_on_success and bool(self._reached(achieved_goal, desired_goal))
+
+    def _reached(self, achieved_goal: np.ndarray, desired_goal: np.ndarray) -> bool:
+        return float(np.linalg.norm(np.asarray(achieved_goal) - np.asarray(desired_goal))) <= self.distance_threshold
 
     def _obs(self) -> dict[str, np.ndarray]:
         return {"observation": self.pos.copy(), "achieved_goal": self.pos.copy(), "desired_goal": self.goal.copy()}
@@ -55,7 +60,7 @@ class PointGoalEnv(gym.Env):
     def step(self, action: np.ndarray) -> tuple[dict, float, bool, bool, dict]:
         self.pos = np.clip(self.pos + self.speed * np.clip(action, -1, 1), -1.5, 1.5)
         reward = float(self.compute_reward(self.pos, self.goal, None))
-        success = reward == 0.0
+        success = self._reached(self.pos, self.goal)
         self.steps += 1
         terminated = (self.terminate_on_success and success) or self.steps == self.terminate_at_step
         info = {self.success_key: float(success)} if self.success_key else {"distance": -reward}
@@ -85,6 +90,9 @@ class NotAGoalEnv(gym.Env):
 gym.register("PointGoal-v0", entry_point=PointGoalEnv, max_episode_steps=20)
 gym.register("PointGoalEndsOnSuccess-v0", entry_point=PointGoalEnv, max_episode_steps=20,
              kwargs={"terminate_on_success": True})  # fmt: skip
+# PointMaze's rewards (1 once, on reaching the goal, which ends the episode) on the point env:
+gym.register("PointGoalPaysOnSuccess-v0", entry_point=PointGoalEnv, max_episode_steps=50,
+             kwargs={"terminate_on_success": True, "pays_on_success": True, "speed": 0.1})  # fmt: skip
 gym.register("NotAGoal-v0", entry_point=NotAGoalEnv, max_episode_steps=20)
 gym.register("WrongKeys-v0", entry_point=WrongKeysEnv, max_episode_steps=20)
 

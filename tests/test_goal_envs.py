@@ -208,6 +208,8 @@ def test_reward_range_is_read_off_the_env():
     assert probe("FetchReach-v4")[0].reward_range == (-1.0, 0.0)
     assert probe(POINT)[0].reward_range == (-1.0, 0.0)
     assert probe("PointMaze_UMaze-v3", {"continuing_task": False})[0].reward_range == (0.0, 1.0)
+    pays = probe("tests.goal_envs:PointGoalPaysOnSuccess-v0")[0]  # PointMaze's rewards on the point env
+    assert pays.reward_range == (0.0, 1.0) and pays.ends_on_success
 
 
 def test_an_env_ends_on_success_when_its_compute_terminated_says_so():
