@@ -200,3 +200,31 @@ def test_one_herkit_run_trains_with_the_learners_settings_and_keeps_the_test_poi
     assert (meta["seed"], meta["learner"]["polyak"], meta["env"]["steps"]) == (7, 0.9, budget)
     assert (where / "policy.pt").read_bytes() == b"policy" and (where / "progress.csv").exists()
     assert not (where / "run").exists()  # the scratch run directory is gone
+
+
+def test_the_figures_median_takes_each_seed_at_its_last_test_so_far_on_a_common_grid():
+    # herkit on an env that ends on success: test points at 9k / 21k / 30k; SB3 at every 10k
+    herkit = curve((9000, 1, 0.2), (21000, 2, 0.6), (30000, 3, 0.9))
+    sb3 = curve((10000, 1, 0.0), (20000, 2, 1.0), (30000, 3, 1.0))
+    late = curve((12000, 1, 0.4), (19000, 2, 0.8))  # first tested after 10k, last more than 10k before 30k
+    assert generality.success_at(herkit, 20000) == 0.2 and generality.success_at(herkit, 8000) is None
+    assert generality.median_curve([herkit, sb3], 10000, 3) == [(10000, 0.1), (20000, 0.6), (30000, 0.95)]
+    # 10k: late not tested yet; 30k: late's last test (19k) is more than one interval back
+    assert generality.median_curve([herkit, late], 10000, 3) == [(20000, 0.5)]
+    assert generality.median_curve([], 10000, 3) == []  # no seeds, no line
+
+
+def test_the_figures_lines_name_learners_and_envs_of_the_spec_or_are_one_line_a_learner(tmp_path):
+    head = '[envs.a]\nid = "PointGoal-v0"\nsteps = 10\n[envs.b]\nid = "PointGoal-v0"\nsteps = 10\n'
+    head += '[learners.x]\nkind = "herkit"\n[learners.y]\nkind = "sb3-td3"\n'
+    spec = tmp_path / "spec.toml"
+    spec.write_text(head)
+    assert [(line["label"], line["learner"]) for line in load_spec(spec)["figure"]] == [("x", "x"), ("y", "y")]
+    spec.write_text(head + '[figure]\nlines = [{label = "herkit", learner = "x", envs = {b = "y"}}]\n')
+    assert load_spec(spec)["figure"] == [{"label": "herkit", "learner": "x", "envs": {"b": "y"}}]
+    spec.write_text(head + '[figure]\nlines = [{label = "herkit", learner = "x", envs = {c = "z"}}]\n')
+    with pytest.raises(SpecError, match=r"figure.lines\[0\] names what the spec has not: c, z"):
+        load_spec(spec)
+    spec.write_text(head + '[figure]\nlines = [{learner = "x"}]\n')
+    with pytest.raises(SpecError, match=r"figure.lines\[0\] needs a label and a learner"):
+        load_spec(spec)

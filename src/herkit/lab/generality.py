@@ -9,6 +9,12 @@ success and the mean of the last 3 test points, per run and as the median over s
     python benchmarks/generality.py SPEC -o DIR --envs PointMass --learners herkit sb3-td3 --seeds 1
     python benchmarks/generality.py SPEC -o DIR --no-train          # table and figure of what is there
 
+The figure has a panel an env, test success against env steps (each seed thin, the median over seeds
+bold) above the same against wall time. Its lines are the spec's ``[figure] lines`` where it has them,
+each a label and a learner, with ``envs`` naming the envs where another learner is that line (herkit's
+defaults differ by env): ``{label = "herkit", learner = "herkit-a", envs = {Maze = "herkit-b"}}``;
+else one line a learner.
+
 Both are tested alike: every ``eval_every`` env steps (a spec's env may set its own) on
 ``test_episodes`` deterministic episodes; for herkit that is an epoch of that many env steps (its
 ``cycles``, which set only when tests happen) and ``test_episodes / workers`` test episodes per worker.
@@ -72,13 +78,35 @@ def load_spec(path: Path) -> dict[str, Any]:
             raise SpecError(f"{path}: learners.{name} sets {', '.join(sorted(reserved))}, which the benchmark sets")
         if learner.get("kind") not in KINDS:
             raise SpecError(f"{path}: learners.{name}.kind must be {', '.join(KINDS)}; got {learner.get('kind')!r}")
+    lines = figure_lines(spec.get("figure", {}), envs, learners, path)
     return {
         "seeds": list(bench.get("seeds", [1, 2, 3])),
         "eval_every": int(bench.get("eval_every", 5000)),
         "test_episodes": int(bench.get("test_episodes", 20)),
         "envs": envs,
         "learners": learners,
+        "figure": lines,
     }
+
+
+def figure_lines(
+    figure: dict[str, Any], envs: dict[str, Any], learners: dict[str, Any], path: Path
+) -> list[dict[str, Any]]:
+    """The figure's lines: ``[figure] lines`` checked against the spec, else one line a learner."""
+    if "lines" not in figure:
+        return [{"label": name, "learner": name, "envs": {}} for name in learners]
+    out = []
+    for index, line in enumerate(figure["lines"]):
+        where = f"{path}: figure.lines[{index}]"
+        if not isinstance(line, dict) or not isinstance(line.get("label"), str) or "learner" not in line:
+            raise SpecError(f"{where} needs a label and a learner")
+        named = {None: line["learner"], **line.get("envs", {})}
+        unknown_envs = sorted(set(named) - {None} - set(envs))
+        unknown = sorted(set(named.values()) - set(learners))
+        if unknown_envs or unknown:
+            raise SpecError(f"{where} names what the spec has not: {', '.join(unknown_envs + unknown)}")
+        out.append({"label": line["label"], "learner": line["learner"], "envs": dict(line.get("envs", {}))})
+    return out
 
 
 def run_dir(out: Path, env: str, learner: str, seed: int) -> Path:
@@ -322,6 +350,25 @@ def render(table: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def success_at(curve: list[dict[str, float]], steps: float) -> float | None:
+    """The success of the last test at or before ``steps`` env steps (None before the first)."""
+    tested = [row["success"] for row in curve if row["env_steps"] <= steps]
+    return tested[-1] if tested else None
+
+
+def median_curve(curves: list[list[dict[str, float]]], every: float, points: int) -> list[tuple[float, float]]:
+    """The median over seeds at every ``every`` env steps (``points`` of them), each seed at its last
+    test so far, where every seed has been tested and none ended more than ``every`` before: herkit's
+    epochs on an env that ends on success hold a varying number of env steps, so its seeds' test
+    points do not line up with each other or with SB3's."""
+    out = []
+    for steps in (every * k for k in range(1, points + 1)):
+        values = [success_at(c, steps) for c in curves if c and c[-1]["env_steps"] > steps - every]
+        if curves and len(values) == len(curves) and None not in values:
+            out.append((steps, statistics.median(values)))
+    return out
+
+
 def plot(spec: dict[str, Any], out: Path, figure: Path) -> None:
     import matplotlib
 
@@ -331,27 +378,36 @@ def plot(spec: dict[str, Any], out: Path, figure: Path) -> None:
     envs = [e for e in spec["envs"] if (out / "runs" / e).exists()]
     if not envs:
         return
-    fig, axes = plt.subplots(1, len(envs), figsize=(4.2 * len(envs), 3.4), squeeze=False)
-    colours = plt.get_cmap("tab20").colors  # a colour a learner: specs hold more than 10
-    legend: dict[str, Any] = {}  # one entry a learner, from whichever panel it first appears in
-    for ax, env_name in zip(axes[0], envs, strict=True):
-        for index, learner_name in enumerate(spec["learners"]):
-            for seed in spec["seeds"]:
-                path = run_dir(out, env_name, learner_name, seed) / "curve.csv"
-                if not path.exists():
-                    continue
-                curve = read_curve(path)
-                steps = [r["env_steps"] / 1000 for r in curve]
-                colour = colours[index % len(colours)]
-                (line,) = ax.plot(steps, [r["success"] for r in curve], color=colour, lw=1, alpha=0.8)
-                legend.setdefault(learner_name, line)
-        ax.set_title(f"{env_name} ({spec['envs'][env_name]['id'].split(':')[-1]})", fontsize=9)  # BitFlip twice
-        ax.set_xlabel("env steps (thousands)")
-        ax.set_ylim(-0.02, 1.02)
-        ax.grid(alpha=0.3)
-    axes[0][0].set_ylabel("test success")
-    fig.legend(legend.values(), legend.keys(), loc="lower center", ncol=min(len(legend), 6), fontsize=7)
-    fig.tight_layout(rect=(0, 0.08, 1, 1))
+    fig, axes = plt.subplots(2, len(envs), figsize=(4.2 * len(envs), 6.4), squeeze=False)
+    colours = plt.get_cmap("tab10" if len(spec["figure"]) <= 10 else "tab20").colors
+    legend: dict[str, Any] = {}  # one entry a line, from whichever panel it first appears in
+    for column, env_name in enumerate(envs):
+        top, bottom = axes[0][column], axes[1][column]
+        every = eval_every(spec["envs"][env_name], spec)
+        points = int(spec["envs"][env_name]["steps"]) // every
+        for index, line in enumerate(spec["figure"]):
+            learner_name = line["envs"].get(env_name, line["learner"])
+            paths = [run_dir(out, env_name, learner_name, seed) / "curve.csv" for seed in spec["seeds"]]
+            curves = [read_curve(path) for path in paths if path.exists()]
+            colour = colours[index % len(colours)]
+            for curve in curves:
+                success = [r["success"] for r in curve]
+                top.plot([r["env_steps"] / 1000 for r in curve], success, color=colour, lw=0.8, alpha=0.35)
+                bottom.plot([r["wall_s"] for r in curve], success, color=colour, lw=1, alpha=0.7)
+            median = median_curve(curves, every, points)
+            if median:
+                (drawn,) = top.plot([x / 1000 for x, _ in median], [y for _, y in median], color=colour, lw=2)
+                legend.setdefault(line["label"], drawn)
+        top.set_title(f"{env_name} ({spec['envs'][env_name]['id'].split(':')[-1]})", fontsize=9)  # BitFlip twice
+        top.set_xlabel("env steps (thousands)")
+        bottom.set_xlabel("wall time (s)")
+        for ax in (top, bottom):
+            ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("test success (median bold, seeds thin)")
+    axes[1][0].set_ylabel("test success, each seed")
+    fig.legend(legend.values(), legend.keys(), loc="lower center", ncol=min(len(legend), 6), fontsize=8)
+    fig.tight_layout(rect=(0, 0.06, 1, 1))
     figure.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(figure, dpi=110)
 
