@@ -357,3 +357,29 @@ def test_bf16_learners_keep_fp32_weights_and_track_fp32(precision):
         q = low.critic(batch().inputs, batch().action)
     # bf16-hidden: the critic's output layer computes in fp32 (Q is not rounded to bf16's 8 bits)
     assert q.dtype == (torch.float32 if precision == "bf16-hidden" else torch.bfloat16)
+
+
+@pytest.mark.parametrize("algo", ["td3", "tqc"])
+def test_init_xavier_is_baselines_and_torch_is_nn_linears_own_in_the_actor_and_every_critic(algo):
+    """--init: Xavier-uniform weights and zero biases (Baselines, the default), or nn.Linear's own
+    init (SB3): weights and biases uniform in +-1/sqrt(fan_in); the critics' ensemble layers alike."""
+    for init in ("xavier", "torch"):
+        ln = make(algo, init=init, hidden_size=256)
+        actor_layers = [m for m in ln.actor.net if isinstance(m, torch.nn.Linear)]
+        critic_layers = [*ln.critic.hidden, ln.critic.head]
+        hidden_actor, hidden_critic = actor_layers[1].weight, critic_layers[1].weight  # 256 x 256
+        for weight, bias, fan_in, fan_out in [
+            *((m.weight, m.bias, m.in_features, m.out_features) for m in actor_layers),
+            *((m.weight, m.bias, m.weight.shape[1], m.weight.shape[2]) for m in critic_layers),
+        ]:
+            bound = (6.0 / (fan_in + fan_out)) ** 0.5 if init == "xavier" else fan_in**-0.5
+            assert weight.abs().max() <= bound and weight.abs().max() > 0.9 * bound
+            if init == "xavier":
+                assert not bias.any()
+            else:
+                assert bias.abs().max() <= bound and bias.abs().max() > 0.5 * bound
+        std = (2.0 / 512) ** 0.5 if init == "xavier" else (1.0 / (3 * 256)) ** 0.5  # uniform: bound / sqrt(3)
+        assert hidden_actor.std().item() == pytest.approx(std, rel=0.02)
+        assert hidden_critic.std().item() == pytest.approx(std, rel=0.02)
+    with pytest.raises(ConfigError, match="init"):
+        make(algo, init="he")

@@ -158,10 +158,10 @@ class LearnerBase:
         in_dim = spec.obs_dim + spec.goal_dim
         actor_class = ACTORS[registry.get(config.algo).actor]
         self.actor: Actor = actor_class(in_dim, spec.action_dim, config.hidden_size, config.hidden_layers,
-                                        spec.max_action).to(device)  # fmt: skip
+                                        spec.max_action, init=config.init).to(device)  # fmt: skip
         self.critic = Critics(
             in_dim, spec.action_dim, config.hidden_size, config.hidden_layers, spec.max_action, config.n_critics,
-            outputs=self.critic_outputs(),
+            outputs=self.critic_outputs(), init=config.init,
         ).to(device)  # fmt: skip
         self.actor_target = copy.deepcopy(self.actor).requires_grad_(False) if self.target_actor else None
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)

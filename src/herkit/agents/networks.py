@@ -30,9 +30,17 @@ class Actor(nn.Module):
     stochastic = False  # whether it has a distribution to sample (``distribution``)
 
     def __init__(
-        self, in_dim: int, action_dim: int, hidden_size: int, hidden_layers: int, max_action: float, outputs: int = 1
+        self,
+        in_dim: int,
+        action_dim: int,
+        hidden_size: int,
+        hidden_layers: int,
+        max_action: float,
+        outputs: int = 1,
+        init: str = "xavier",
     ) -> None:
-        """``outputs``: values per action dimension the MLP produces (a Gaussian actor: mean and log std)."""
+        """``outputs``: values per action dimension the MLP produces (a Gaussian actor: mean and log std);
+        ``init``: xavier (Baselines: Xavier-uniform weights, zero biases) or torch (nn.Linear's own)."""
         super().__init__()
         layers: list[nn.Module] = []
         width = in_dim
@@ -44,7 +52,7 @@ class Actor(nn.Module):
         self.max_action, self.action_dim = max_action, action_dim
         self.fp32_ends = False
         for m in self.net:
-            if isinstance(m, nn.Linear):
+            if isinstance(m, nn.Linear) and init == "xavier":
                 nn.init.xavier_uniform_(m.weight)
                 nn.init.zeros_(m.bias)
 
@@ -76,8 +84,16 @@ class GaussianActor(Actor):
     kind = "gaussian"
     stochastic = True
 
-    def __init__(self, in_dim: int, action_dim: int, hidden_size: int, hidden_layers: int, max_action: float) -> None:
-        super().__init__(in_dim, action_dim, hidden_size, hidden_layers, max_action, outputs=2)
+    def __init__(
+        self,
+        in_dim: int,
+        action_dim: int,
+        hidden_size: int,
+        hidden_layers: int,
+        max_action: float,
+        init: str = "xavier",
+    ) -> None:
+        super().__init__(in_dim, action_dim, hidden_size, hidden_layers, max_action, outputs=2, init=init)
 
     def distribution(self, inputs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(mean, log std) of the pre-squash Gaussian, log std clamped to LOG_STD_RANGE."""
@@ -92,13 +108,19 @@ ACTORS: dict[str, type[Actor]] = {cls.kind: cls for cls in (Actor, GaussianActor
 
 
 class EnsembleLinear(nn.Module):
-    """``n`` independent linear layers applied to ``(n, batch, in)`` in one bmm."""
+    """``n`` independent linear layers applied to ``(n, batch, in)`` in one bmm; ``init`` as the actor's:
+    xavier (Xavier-uniform weights, zero biases) or torch (nn.Linear's: both uniform in +-1/sqrt(in))."""
 
-    def __init__(self, n: int, in_dim: int, out_dim: int) -> None:
+    def __init__(self, n: int, in_dim: int, out_dim: int, init: str = "xavier") -> None:
         super().__init__()
-        bound = math.sqrt(6.0 / (in_dim + out_dim))  # Xavier uniform per member
-        self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim).uniform_(-bound, bound))
-        self.bias = nn.Parameter(torch.zeros(n, 1, out_dim))
+        if init == "xavier":
+            bound = math.sqrt(6.0 / (in_dim + out_dim))  # Xavier uniform per member
+            self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim).uniform_(-bound, bound))
+            self.bias = nn.Parameter(torch.zeros(n, 1, out_dim))
+        else:
+            bound = 1.0 / math.sqrt(in_dim)
+            self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim).uniform_(-bound, bound))
+            self.bias = nn.Parameter(torch.empty(n, 1, out_dim).uniform_(-bound, bound))
 
     def forward(self, x: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
         return torch.baddbmm(self.bias[members], x, self.weight[members])
@@ -117,13 +139,15 @@ class Critics(nn.Module):
         max_action: float,
         n: int,
         outputs: int = 1,
+        init: str = "xavier",
     ) -> None:
         super().__init__()
         self.n, self.max_action, self.outputs = n, max_action, outputs
         self.fp32_ends = False
         widths = [in_dim + action_dim] + [hidden_size] * hidden_layers
-        self.hidden = nn.ModuleList(EnsembleLinear(n, a, b) for a, b in zip(widths[:-1], widths[1:], strict=True))
-        self.head = EnsembleLinear(n, hidden_size, outputs)
+        pairs = zip(widths[:-1], widths[1:], strict=True)
+        self.hidden = nn.ModuleList(EnsembleLinear(n, a, b, init) for a, b in pairs)
+        self.head = EnsembleLinear(n, hidden_size, outputs, init)
 
     def forward(self, inputs: torch.Tensor, action: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
         x = torch.cat([inputs, action / self.max_action], dim=-1)

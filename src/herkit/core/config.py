@@ -38,6 +38,7 @@ DEVICES = ("auto", "cpu", "cuda")
 PRECISIONS = ("fp32", "bf16", "bf16-hidden")
 TARGET_UPDATES = ("cycle", "actor_step")
 BUFFER_OVERWRITES = ("fifo", "random")
+INITS = ("xavier", "torch")
 
 
 class ConfigError(HerkitError, ValueError):
@@ -180,6 +181,10 @@ class AgentConfig:
     )
     hidden_size: int = _f(256, "units per hidden layer of actor and critic", range=POSITIVE, baselines="hidden")
     hidden_layers: int = _f(3, "hidden layers of actor and critic (ReLU)", range=POSITIVE, baselines="layers")
+    init: str = _f(
+        "xavier", "the networks' initial weights: xavier (Xavier-uniform weights, zero biases: Baselines) | torch "
+        "(PyTorch's nn.Linear default, weights and biases uniform in +-1/sqrt(fan_in): SB3)", choices=INITS,
+    )  # fmt: skip
     actor_lr: float = _f(
         1e-3, "Adam learning rate of the actor (the paper's, for every algo; SB3's SAC default: 3e-4)", range=POSITIVE,
         baselines="pi_lr",
