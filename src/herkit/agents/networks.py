@@ -113,14 +113,11 @@ class EnsembleLinear(nn.Module):
 
     def __init__(self, n: int, in_dim: int, out_dim: int, init: str = "xavier") -> None:
         super().__init__()
-        if init == "xavier":
-            bound = math.sqrt(6.0 / (in_dim + out_dim))  # Xavier uniform per member
-            self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim).uniform_(-bound, bound))
-            self.bias = nn.Parameter(torch.zeros(n, 1, out_dim))
-        else:
-            bound = 1.0 / math.sqrt(in_dim)
-            self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim).uniform_(-bound, bound))
-            self.bias = nn.Parameter(torch.empty(n, 1, out_dim).uniform_(-bound, bound))
+        xavier = init == "xavier"
+        bound = math.sqrt(6.0 / (in_dim + out_dim)) if xavier else 1.0 / math.sqrt(in_dim)  # per member
+        self.weight = nn.Parameter(torch.empty(n, in_dim, out_dim).uniform_(-bound, bound))
+        bias = torch.zeros(n, 1, out_dim) if xavier else torch.empty(n, 1, out_dim).uniform_(-bound, bound)
+        self.bias = nn.Parameter(bias)
 
     def forward(self, x: torch.Tensor, members: slice = slice(None)) -> torch.Tensor:
         return torch.baddbmm(self.bias[members], x, self.weight[members])
