@@ -103,6 +103,39 @@ def _rank_main(rank, init_file, out_dir):
         dist.destroy_process_group()
 
 
+def _threads() -> list[str]:
+    names = []
+    for task in os.listdir("/proc/self/task"):
+        try:
+            names.append(open(f"/proc/self/task/{task}/comm").read().strip())
+        except OSError:  # a thread that ended meanwhile
+            pass
+    return names
+
+
+def _leaving_rank(rank, port, out_dir):
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE="2")
+    world = distributed.from_env()
+    distributed.init(world, "cpu")
+    ln = learner(distributed.average_gradients)  # builds the optimisers, which import torch._dynamo
+    ln.update(halves(full_batch(), rank))
+    up = _threads()
+    distributed.shutdown()
+    torch.save({"up": up, "left": _threads()}, os.path.join(out_dir, f"threads{rank}.pt"))
+
+
+@pytest.mark.integration
+@pytest.mark.skipif(not os.path.isdir("/proc/self/task"), reason="reads thread names from /proc")
+def test_leaving_the_process_group_stops_its_threads(tmp_path):
+    # gloo threads left running into the interpreter's exit can abort a rank that finished its
+    # run (status 134): what a process group still referenced after destroy_process_group does
+    mp.spawn(_leaving_rank, args=(distributed._free_port(), str(tmp_path)), nprocs=2, join=True)
+    for rank in (0, 1):
+        seen = torch.load(tmp_path / f"threads{rank}.pt")
+        assert any("gloo" in name for name in seen["up"])  # the probe sees them while the group is up
+        assert not [name for name in seen["left"] if "gloo" in name or "tcpstore" in name], seen["left"]
+
+
 @pytest.mark.integration
 def test_two_ranks_sum_stats_and_take_the_full_batch_step(tmp_path):
     mp.spawn(_rank_main, args=(str(tmp_path / "init"), str(tmp_path)), nprocs=2, join=True)

@@ -76,6 +76,12 @@ def init(world: World, device: str) -> None:
     """Join the process group: gloo for CPU tensors, and nccl for CUDA ones where there is CUDA."""
     if world.size == 1 or dist.is_initialized():
         return
+    # torch._dynamo, imported the first time an optimiser is built, keeps references to the process
+    # group that is up when it is imported; then destroy_process_group leaves gloo's threads running
+    # into the interpreter's exit, where a rank can abort ("terminate called without an active
+    # exception", status 134). Imported before the group exists, it holds none.
+    import torch._dynamo  # noqa: F401
+
     if torch.cuda.is_available():
         if device.startswith("cuda"):
             torch.cuda.set_device(torch.device(device))
