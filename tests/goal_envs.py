@@ -100,20 +100,24 @@ gym.register("WrongKeys-v0", entry_point=WrongKeysEnv, max_episode_steps=20)
 class BitFlipEnv(gym.Env):
     """Bit flipping (the HER paper's first task) with a continuous action: each step flips the bit whose
     action component is largest, if that component is above 0 (else nothing, so that a policy can stay
-    where the goal is); reward -1 until the bits equal the goal's, all of them."""
+    where the goal is); reward -1 until the bits equal the goal's, all of them. With ``state_twice`` the
+    observation holds the bits twice: what SB3's MultiInputPolicy feeds its nets on BitFlip (every key:
+    achieved goal, desired goal, observation), where herkit takes the observation and the desired goal."""
 
-    def __init__(self, bits: int = 8):
+    def __init__(self, bits: int = 8, state_twice: bool = False):
         box = spaces.Box(0.0, 1.0, (bits,), np.float64)
-        self.observation_space = spaces.Dict({"observation": box, "achieved_goal": box, "desired_goal": box})
+        obs_box = spaces.Box(0.0, 1.0, (2 * bits if state_twice else bits,), np.float64)
+        self.observation_space = spaces.Dict({"observation": obs_box, "achieved_goal": box, "desired_goal": box})
         self.action_space = spaces.Box(-1.0, 1.0, (bits,), np.float32)
-        self.bits = bits
+        self.bits, self.state_twice = bits, state_twice
 
     def compute_reward(self, achieved_goal: np.ndarray, desired_goal: np.ndarray, info: Any) -> np.ndarray:
         equal = np.all(np.abs(np.asarray(achieved_goal) - np.asarray(desired_goal)) < 0.5, axis=-1)
         return -(~equal).astype(np.float32)
 
     def _obs(self) -> dict[str, np.ndarray]:
-        return {"observation": self.state.copy(), "achieved_goal": self.state.copy(), "desired_goal": self.goal.copy()}
+        observation = np.concatenate([self.state, self.state]) if self.state_twice else self.state.copy()
+        return {"observation": observation, "achieved_goal": self.state.copy(), "desired_goal": self.goal.copy()}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> tuple[dict, dict]:
         super().reset(seed=seed)
@@ -133,6 +137,9 @@ class BitFlipEnv(gym.Env):
 # steps to reach its goal, and 8 bits to flip in 16 steps.
 gym.register("PointMass-v0", entry_point=PointGoalEnv, max_episode_steps=50, kwargs={"dims": 3, "speed": 0.1})
 gym.register("BitFlip-v0", entry_point=BitFlipEnv, max_episode_steps=16, kwargs={"bits": 8})
+gym.register(
+    "BitFlipStateTwice-v0", entry_point=BitFlipEnv, max_episode_steps=16, kwargs={"bits": 8, "state_twice": True}
+)
 
 
 def make_point_goal(**kwargs: Any) -> gym.Env:

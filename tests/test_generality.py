@@ -228,3 +228,23 @@ def test_the_figures_lines_name_learners_and_envs_of_the_spec_or_are_one_line_a_
     spec.write_text(head + '[figure]\nlines = [{learner = "x"}]\n')
     with pytest.raises(SpecError, match=r"figure.lines\[0\] needs a label and a learner"):
         load_spec(spec)
+
+
+def test_bitflip_with_the_state_twice_is_bitflip_with_its_bits_twice_in_the_observation():
+    # the input SB3's MultiInputPolicy builds on BitFlip (achieved goal, desired goal, observation),
+    # as an env herkit can run: same episodes, same rewards, the observation [bits, bits]
+    import gymnasium as gym
+    import numpy as np
+
+    plain, twice = gym.make("tests.goal_envs:BitFlip-v0"), gym.make("tests.goal_envs:BitFlipStateTwice-v0")
+    a, _ = plain.reset(seed=4)
+    b, _ = twice.reset(seed=4)
+    actions = np.random.default_rng(0).uniform(-1.0, 1.0, (16, 8)).astype(np.float32)
+    for action in actions:
+        assert np.array_equal(b["observation"], np.concatenate([a["observation"], a["observation"]]))
+        assert np.array_equal(a["desired_goal"], b["desired_goal"])
+        assert np.array_equal(a["achieved_goal"], b["achieved_goal"])
+        a, reward_a, *_ = plain.step(action)
+        b, reward_b, *_ = twice.step(action)
+        assert reward_a == reward_b
+    assert twice.observation_space["observation"].shape == (16,)
