@@ -334,6 +334,8 @@ def test_the_first_line_names_what_differs_from_the_registered_algorithm():
     assert changed(algo="ddpg", update_order="gradients_first") == ["update_order gradients_first"]
     assert changed(algo="sac", entropy_in_target=False) == ["no entropy in the target"]
     assert changed(algo="tqc", entropy_in_target=True) == [] and changed(entropy_in_target=False) == []  # td3: none
+    assert changed(algo="tqc", squash_correction="epsilon") == ["squash_correction epsilon"]
+    assert changed(squash_correction="epsilon") == []  # td3's actor has no log pi
 
 
 def test_soft_learners_leave_the_entropy_bonus_out_of_the_target_only_where_episodes_end_on_success():

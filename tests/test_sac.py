@@ -152,6 +152,46 @@ def sampled(actor, inputs, noise):
     return SPEC.max_action * action, log_prob
 
 
+def test_squash_correction_epsilon_is_sb3s_form_which_stops_at_log_epsilon_once_the_action_saturates():
+    """SB3's log pi subtracts log(1 - a^2 + 1e-6) of the action: the exact form's value where the
+    action is far from its bounds, and a term that stops at log 1e-6 (no gradient) once tanh rounds to 1."""
+    mean = torch.tensor([[0.3, -1.0], [2.0, 0.0]])
+    log_std = torch.tensor([[-1.0, 0.5], [0.0, -3.0]])
+    noise = torch.tensor([[0.5, -2.0], [1.5, 0.1]])
+    action, log_prob = losses.squashed_gaussian(mean, log_std, noise, epsilon=1e-6)
+    u = mean + log_std.exp() * noise
+    by_hand = torch.distributions.Normal(mean, log_std.exp()).log_prob(u) - torch.log(1 - torch.tanh(u) ** 2 + 1e-6)
+    torch.testing.assert_close(action, torch.tanh(u))
+    torch.testing.assert_close(log_prob, by_hand.sum(-1), rtol=1e-5, atol=1e-5)
+    _, exact = losses.squashed_gaussian(mean, log_std, noise)
+    torch.testing.assert_close(log_prob, exact, rtol=1e-3, atol=1e-3)  # 1e-6 next to 1 - a^2 >= 0.005
+    saturated = torch.tensor([[30.0]], requires_grad=True)
+    _, tail = losses.squashed_gaussian(saturated, torch.tensor([[0.0]]), torch.tensor([[0.0]]), epsilon=1e-6)
+    assert tail.item() == pytest.approx(-0.5 * math.log(2 * math.pi) - math.log(1e-6), rel=1e-5)  # exact: 57.7
+    tail.sum().backward()
+    assert saturated.grad.item() == 0.0  # the exact form's gradient there: 2 tanh(u) = 2
+
+
+@pytest.mark.parametrize("algo", ["sac", "tqc"])
+def test_the_learners_samples_use_the_squash_correction_it_is_given(algo):
+    """--squash-correction epsilon reaches the learner's log pi (the critic's target, the actor's and
+    the temperature's losses all take it from there); the default stays the exact form."""
+    inputs = torch.randn(64, SPEC.obs_dim + SPEC.goal_dim)
+    for correction, epsilon in (("exact", None), ("epsilon", 1e-6)):
+        ln = make(algo, squash_correction=correction)
+        head, d = ln.actor.net[-1], SPEC.action_dim
+        head.weight.data.zero_()
+        head.bias.data[:d], head.bias.data[d:] = 12.0, -3.0  # u ~ 12 +- 0.05: far past tanh's float32 saturation
+        (noise,) = draws(ln, (64, SPEC.action_dim))
+        action, log_prob = ln._sample(inputs)
+        mean, log_std = ln.actor.distribution(inputs)
+        want_action, want = losses.squashed_gaussian(mean, log_std, noise, epsilon)
+        torch.testing.assert_close(action, SPEC.max_action * want_action)
+        torch.testing.assert_close(log_prob, want)
+        # per dimension: the Gaussian's ~2.1, plus 13.8 (-log 1e-6) with epsilon, or 22.6 (2 (12 - log 2)) exact
+        assert (log_prob.mean().item() < 40.0) == (correction == "epsilon")
+
+
 def test_sac_critic_step_uses_target_critics_their_min_the_current_policy_and_the_entropy_term():
     ln = make("sac")
     b = batch()

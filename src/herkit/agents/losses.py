@@ -125,18 +125,24 @@ def bc_loss(policy_action: torch.Tensor, demo_action: torch.Tensor, mask: torch.
 
 # ------------------------------------------------------------------ SAC and TQC
 def squashed_gaussian(
-    mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor
+    mean: torch.Tensor, log_std: torch.Tensor, noise: torch.Tensor, epsilon: float | None = None
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """A reparameterised sample a = tanh(mean + std * noise) in [-1, 1] and its log density.
 
     log pi(a) = sum_i [log N(u_i; mean_i, std_i) - log(1 - tanh(u_i)^2)], the change of variables of
     the tanh, with log(1 - tanh(u)^2) = 2 (log 2 - u - softplus(-2 u)) (exact and stable for large |u|).
-    The density is of the action in [-1, 1], before any scaling by max_action (as SB3's).
+    With ``epsilon``, SB3's form instead: log(1 - a^2 + epsilon) of the computed action, which stops at
+    log(epsilon) per dimension, and has no gradient, once a saturates (tanh rounds to 1 in float32 from
+    |u| ~ 9). The density is of the action in [-1, 1], before any scaling by max_action (as SB3's).
     """
     u = mean + log_std.exp() * noise
+    action = torch.tanh(u)
     gaussian = -0.5 * noise.square() - log_std - 0.5 * math.log(2.0 * math.pi)
-    squash = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
-    return torch.tanh(u), (gaussian - squash).sum(dim=-1)
+    if epsilon is None:
+        squash = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
+    else:
+        squash = torch.log(1.0 - action.square() + epsilon)
+    return action, (gaussian - squash).sum(dim=-1)
 
 
 def soft_critic_target(

@@ -18,6 +18,7 @@ Where herkit differs from SB3's SAC and sb3-contrib's TQC, on purpose:
   critics and the temperature (``actor_lr``), batch 256 per worker, 40 updates per 2 episodes per
   worker, no uniform-random warm-up (SB3's SAC: 2 x 256, 3e-4 for everything, one update per env step
   after 100 random steps; rl-zoo's Fetch TQC: 3 x 512, batch 2048, gamma 0.95, tau 0.05);
+- log pi's tanh term is exact (SB3: log(1 - a^2 + 1e-6), ``squash_correction = "epsilon"``);
 - SAC's critic loss is the mean over the critics: SB3's half of their sum at the default 2 critics
   (with ``--n-critics 1`` SB3's would be half of it); as in SB3, the update uses the temperature of its
   start in the target and the actor loss, and the temperature's step uses the log-probabilities of the
@@ -38,6 +39,8 @@ from torch import nn
 from herkit.agents import losses
 from herkit.agents.base import LearnerBase, TensorBatch, behaviour_cloning, frozen
 from herkit.agents.networks import GaussianActor
+
+SB3_SQUASH_EPSILON = 1e-6  # SB3's log(1 - a^2 + 1e-6) (``squash_correction = "epsilon"``)
 
 
 class SoftLearner(LearnerBase):
@@ -77,7 +80,8 @@ class SoftLearner(LearnerBase):
         assert isinstance(self.actor, GaussianActor)  # the registry entry's actor kind
         mean, log_std = self.actor.distribution(inputs)
         noise = torch.randn(mean.shape, generator=self.generator, device=mean.device, dtype=mean.dtype)
-        action, log_prob = losses.squashed_gaussian(mean, log_std, noise)
+        epsilon = SB3_SQUASH_EPSILON if self.config.squash_correction == "epsilon" else None
+        action, log_prob = losses.squashed_gaussian(mean, log_std, noise, epsilon)
         return self.spec.max_action * action, log_prob
 
     def value(self, inputs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:

@@ -39,6 +39,7 @@ PRECISIONS = ("fp32", "bf16", "bf16-hidden")
 TARGET_UPDATES = ("cycle", "actor_step")
 BUFFER_OVERWRITES = ("fifo", "random")
 INITS = ("xavier", "torch")
+SQUASH_CORRECTIONS = ("exact", "epsilon")
 
 
 class ConfigError(HerkitError, ValueError):
@@ -264,6 +265,12 @@ class AgentConfig:
         "(its own or a relabelled one) ends the bonus stream, so the bonus in the target pays for not reaching "
         "it (herkit's TQC on PointMaze: Q near 15 where returns lie in [0, 1], 0.00 at every test; the "
         "generality benchmark)",
+    )  # fmt: skip
+    squash_correction: str = _f(
+        "exact", "sac, tqc: the tanh's term in log pi: exact (log(1 - tanh(u)^2), computed stably) | epsilon "
+        "(SB3's log(1 - a^2 + 1e-6) of the action: it stops at log 1e-6 per dimension, with no gradient, once "
+        "an action saturates: the entropy a saturated action is estimated to cost stops growing)",
+        choices=SQUASH_CORRECTIONS,
     )  # fmt: skip
     n_quantiles: int = _f(25, "tqc: quantiles per critic (sb3-contrib: 25)", range=POSITIVE)
     drop_quantiles: int = _f(

@@ -118,6 +118,8 @@ def departures(agent: Any) -> list[str]:
     named = [f"{name} {getattr(agent, name)}" for name in changed]
     if algo.actor == "gaussian" and agent.entropy_in_target is False:  # SAC-Lite's target
         named.append("no entropy in the target")
+    if algo.actor == "gaussian" and agent.squash_correction != defaults["squash_correction"]:
+        named.append(f"squash_correction {agent.squash_correction}")
     return named
 
 
