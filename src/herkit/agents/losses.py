@@ -136,13 +136,14 @@ def squashed_gaussian(
     |u| ~ 9). The density is of the action in [-1, 1], before any scaling by max_action (as SB3's).
     """
     u = mean + log_std.exp() * noise
-    action = torch.tanh(u)
     gaussian = -0.5 * noise.square() - log_std - 0.5 * math.log(2.0 * math.pi)
     if epsilon is None:
+        # the ops in this order: autograd sums u's gradients in the order the graph was built, so
+        # building the tanh first changes the last bits of every update (scripts/bitwise_check.py)
         squash = 2.0 * (math.log(2.0) - u - F.softplus(-2.0 * u))
-    else:
-        squash = torch.log(1.0 - action.square() + epsilon)
-    return action, (gaussian - squash).sum(dim=-1)
+        return torch.tanh(u), (gaussian - squash).sum(dim=-1)
+    action = torch.tanh(u)
+    return action, (gaussian - torch.log(1.0 - action.square() + epsilon)).sum(dim=-1)
 
 
 def soft_critic_target(
