@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import csv
 import os
+import re
 import subprocess
 import sys
 import time
@@ -37,12 +38,12 @@ def start(*args: str) -> subprocess.Popen[str]:
     return subprocess.Popen(herkit_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
 
 
-def wait_for_line(proc: subprocess.Popen[str], text: str, timeout: float = 120) -> None:
-    """Read the process's stdout until a line contains ``text``."""
+def wait_for_line(proc: subprocess.Popen[str], text: str | re.Pattern[str], timeout: float = 120) -> None:
+    """Read the process's stdout until a line contains ``text`` (or matches it, for a compiled pattern)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         line = proc.stdout.readline() if proc.stdout else ""
-        if text in line:
+        if text.search(line) if isinstance(text, re.Pattern) else text in line:
             return
         if not line and proc.poll() is not None:
             raise AssertionError(f"process ended before {text!r}: {proc.stderr.read() if proc.stderr else ''}")

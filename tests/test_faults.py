@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -258,18 +259,22 @@ def test_a_second_process_on_a_run_is_refused_and_writes_nothing(tmp_path, first
     run = tmp_path / "run"
     assert run_herkit("train", *TINY, "--epochs", "1", "--out", str(run)).returncode == 0
     if first == "resume":
-        holder = start("train", "--resume", str(run), "--epochs", "50")
+        holder = start("train", "--resume", str(run), "--epochs", "1000")
+        past_first = re.compile(r" (?:[2-9]|[1-9]\d+)/1000 \|")  # the run's own progress bar
     else:
         spec = tmp_path / "spec.toml"
         spec.write_text(
             f'[sweep]\nenvs = ["FetchReach-v4"]\nseeds = [4]\nout = "{tmp_path / "sweep"}"\n'
-            "[defaults]\nepochs = 50\ncycles = 2\nbatches_per_cycle = 3\nthreads = 1\n[variants.a]\n"
+            "[defaults]\nepochs = 1000\ncycles = 2\nbatches_per_cycle = 3\nthreads = 1\n[variants.a]\n"
         )
         holder = start("sweep", str(spec))
         run = tmp_path / "sweep" / "FetchReach-v4" / "a" / "s4"
+        # the sweep's status line is a poll (every second), so it may skip epoch 2: any epoch past the first
+        past_first = re.compile(r"epoch (?:[2-9]|[1-9]\d+)/1000")
     children = [holder.pid]
     try:
-        wait_for_line(holder, " 2/50 |" if first == "resume" else "epoch 2/50", timeout=180)
+        # 1000 tiny epochs: the holder is still training (and holding its lock) when it is stopped below
+        wait_for_line(holder, past_first, timeout=180)
         pgrep = subprocess.run(["pgrep", "-P", str(holder.pid)], capture_output=True, text=True).stdout
         children = [holder.pid] + [int(p) for p in pgrep.split()]
         for pid in children:
