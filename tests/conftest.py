@@ -3,8 +3,10 @@ from __future__ import annotations
 import csv
 import os
 import re
+import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -32,22 +34,59 @@ def run_herkit(*args: str, timeout: float = 600, **kwargs) -> subprocess.Complet
     return subprocess.run(herkit_cmd(*args), capture_output=True, text=True, timeout=timeout, env=env, **kwargs)
 
 
+STARTED: list[subprocess.Popen[str]] = []  # by start(), in this test
+
+
 def start(*args: str) -> subprocess.Popen[str]:
-    """Start the real CLI and return at once (to signal or kill it mid-run)."""
+    """Start the real CLI and return at once (to signal or kill it mid-run). A process still running
+    when its test ends (a test that failed before it stopped it) is stopped then."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen(herkit_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    proc = subprocess.Popen(herkit_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    STARTED.append(proc)
+    return proc
+
+
+@pytest.fixture(autouse=True)
+def _no_started_process_outlives_its_test():
+    yield
+    while STARTED:
+        proc = STARTED.pop()
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGCONT)  # in case the test stopped it
+            proc.terminate()  # herkit stops at the next cycle boundary (a launcher forwards it to its ranks)
+            try:
+                proc.wait(timeout=60)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+
+
+def epoch_line(epoch: int) -> re.Pattern[str]:
+    """The summary line of ``epoch``, whatever the budget (``epoch    2/1000``: the number is padded to its width)."""
+    return re.compile(rf"\bepoch +{epoch}/\d+ \|")
+
+
+HANG_S = 900  # wait_for_line kills a process silent for this long
 
 
 def wait_for_line(proc: subprocess.Popen[str], text: str | re.Pattern[str], timeout: float = 120) -> None:
-    """Read the process's stdout until a line contains ``text`` (or matches it, for a compiled pattern)."""
+    """Read the process's stdout until a line contains ``text`` (or matches it, for a compiled pattern),
+    for ``timeout`` seconds of lines that do not. A process that prints nothing more would block the
+    read forever: it is killed after ``HANG_S`` (a loaded machine may be slow, never that slow)."""
     deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        line = proc.stdout.readline() if proc.stdout else ""
-        if text.search(line) if isinstance(text, re.Pattern) else text in line:
-            return
-        if not line and proc.poll() is not None:
-            raise AssertionError(f"process ended before {text!r}: {proc.stderr.read() if proc.stderr else ''}")
-    raise AssertionError(f"no {text!r} within {timeout} s")
+    watchdog = threading.Timer(max(timeout, HANG_S), proc.kill)
+    watchdog.start()
+    try:
+        while time.monotonic() < deadline:
+            line = proc.stdout.readline() if proc.stdout else ""
+            if text.search(line) if isinstance(text, re.Pattern) else text in line:
+                return
+            if not line and proc.poll() is not None:
+                why = "killed: silent for too long" if not watchdog.is_alive() else "process ended"
+                raise AssertionError(f"{why} before {text!r}: {proc.stderr.read() if proc.stderr else ''}")
+        raise AssertionError(f"no {text!r} within {timeout} s")
+    finally:
+        watchdog.cancel()
 
 
 TIMING = ("wall_s", "epoch_s", "time/", "mem/")
@@ -63,14 +102,20 @@ def column(run_dir: Path, name: str) -> list[float]:
     return [float(r[name]) for r in rows(run_dir, timing=True)]
 
 
-def reference_and_interrupted(tmp_path: Path, args: tuple[str, ...], epochs: int, after: str = "epoch 1/"):
+def reference_and_interrupted(
+    tmp_path: Path, args: tuple[str, ...], epochs: int, after: int = 1, interrupted_epochs: int | None = None
+):
     """The reference: an uninterrupted run of ``args`` to ``epochs``; and the same run started and left
-    running until it prints ``after`` (the caller then interrupts it). Returns (reference, run, process)."""
+    running until it prints the summary line of epoch ``after`` (the caller then interrupts it). Returns
+    (reference, run, process).
+    ``interrupted_epochs`` (e.g. 1000) gives the interrupted run a longer budget, so that it is still
+    training whenever the caller's signal lands (tiny epochs take ~0.5 s); resume it with ``--epochs``
+    ``epochs`` (the budget changes nothing else a run does)."""
     reference, run = tmp_path / "ref", tmp_path / "run"
     r = run_herkit("train", *args, "--epochs", str(epochs), "--out", str(reference))
     assert r.returncode == 0, r.stderr
-    proc = start("train", *args, "--epochs", str(epochs), "--out", str(run))
-    wait_for_line(proc, after)
+    proc = start("train", *args, "--epochs", str(interrupted_epochs or epochs), "--out", str(run))
+    wait_for_line(proc, epoch_line(after))
     return reference, run, proc
 
 

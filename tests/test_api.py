@@ -16,7 +16,7 @@ import herkit
 from herkit.agents import losses
 from herkit.agents.base import LearnerBase, TensorBatch, frozen
 from herkit.core import registry
-from tests.conftest import QUICK, rows, run_herkit, wait_for_line
+from tests.conftest import QUICK, epoch_line, rows, run_herkit, wait_for_line
 from tests.goal_envs import make_point_goal
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -118,20 +118,21 @@ def test_ctrl_c_in_python_checkpoints_then_raises_keyboard_interrupt_and_resume_
     script = textwrap.dedent(f"""
         import herkit
         try:
-            herkit.train("FetchReach-v4", epochs=3, seed=2, out={str(tmp_path / "run")!r}, **{TINY!r})
+            herkit.train("FetchReach-v4", epochs=1000, seed=2, out={str(tmp_path / "run")!r}, **{TINY!r})
         except KeyboardInterrupt as stopped:
             print("caught", type(stopped).__name__, stopped.run_dir, flush=True)
     """)
     proc = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)  # fmt: skip
-    wait_for_line(proc, "epoch 1/3")
+    wait_for_line(proc, epoch_line(1))  # of a budget it cannot reach before the signal lands
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err
     assert f"caught Interrupted {tmp_path / 'run'}" in out
     assert "checkpoint written to" in err and "herkit.resume" in err
-    herkit.resume(tmp_path / "run", verbose=False)
-    reference = herkit.train("FetchReach-v4", epochs=3, seed=2, out=tmp_path / "ref", verbose=False, **TINY)
+    assert len(rows(tmp_path / "run")) < 5
+    herkit.resume(tmp_path / "run", epochs=5, verbose=False)
+    reference = herkit.train("FetchReach-v4", epochs=5, seed=2, out=tmp_path / "ref", verbose=False, **TINY)
     assert rows(tmp_path / "run") == rows(reference.path)
 
 

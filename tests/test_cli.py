@@ -124,23 +124,24 @@ def test_run_directory_contents(tmp_path):
 @pytest.mark.integration
 @pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_signal_writes_checkpoint_and_resumes_exactly(tmp_path, sig, code):
-    reference, run, proc = reference_and_interrupted(tmp_path, QUICK, epochs=3)
+    reference, run, proc = reference_and_interrupted(tmp_path, QUICK, epochs=5, interrupted_epochs=1000)
     time.sleep(0.3)
     proc.send_signal(sig)
     assert proc.wait(timeout=60) == code
     assert "checkpoint written" in proc.stderr.read()
     assert load_policy(run, which="latest").env_id == "FetchReach-v4"
-    assert_resumes_to(run, reference)
+    assert len(rows(run)) < 5  # stopped by the signal, not by its budget
+    assert_resumes_to(run, reference, "--epochs", "5")
 
 
 @pytest.mark.integration
 def test_sigkill_mid_epoch_then_resume_matches_uninterrupted(tmp_path):
-    reference, run, proc = reference_and_interrupted(tmp_path, QUICK, epochs=4, after="epoch 2/4")
+    reference, run, proc = reference_and_interrupted(tmp_path, QUICK, epochs=6, after=2, interrupted_epochs=1000)
     time.sleep(0.2)
     proc.kill()
     proc.wait(timeout=30)
-    assert len(rows(run)) in (2, 3)
-    assert_resumes_to(run, reference)
+    assert 2 <= len(rows(run)) < 6  # killed in its third epoch (or a little later on a stalled machine)
+    assert_resumes_to(run, reference, "--epochs", "6")
     events = list((run / "tb").glob("events.out.tfevents.*"))
     assert len(events) >= 2  # a second writer after resume, which purges the replayed epochs
 

@@ -209,14 +209,14 @@ def test_processes_run_keeps_ranks_identical_and_counts_everything(tmp_path):
 
 @pytest.mark.integration
 def test_ctrl_c_stops_every_rank_at_one_boundary_and_resumes_exactly(tmp_path):
-    reference, run, proc = reference_and_interrupted(tmp_path, (*QUICK, *TWO), epochs=3)
+    reference, run, proc = reference_and_interrupted(tmp_path, (*QUICK, *TWO), epochs=5, interrupted_epochs=1000)
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)  # what a terminal's Ctrl-C delivers: to the launcher only
     assert proc.wait(timeout=60) == 130
     assert "checkpoint written" in proc.stderr.read()
     positions = [(ckpt(run, r)["progress"]["epoch"], ckpt(run, r)["progress"]["cycle"]) for r in (0, 1)]
-    assert positions[0] == positions[1] and positions[0] >= (1, 0)
-    assert_resumes_to(run, reference)  # --resume relaunches the two ranks by itself
+    assert positions[0] == positions[1] and (1, 0) <= positions[0] < (5, 0)
+    assert_resumes_to(run, reference, "--epochs", "5")  # --resume relaunches the two ranks by itself
 
 
 @pytest.mark.integration

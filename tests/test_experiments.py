@@ -305,6 +305,7 @@ def test_sweep_interrupt_checkpoints_its_runs_and_resumes(tmp_path, sig):
     deadline = time.monotonic() + 120
     while not (run / "checkpoints" / "latest.pt").exists() and time.monotonic() < deadline:
         time.sleep(0.2)
+    assert (run / "checkpoints" / "latest.pt").exists(), "no checkpoint within 120 s"
     trainers = children_of(proc.pid)
     assert len(trainers) == 1
     proc.send_signal(sig)

@@ -15,6 +15,7 @@ import re
 import shutil
 import signal
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -254,6 +255,15 @@ def snapshot(run: Path) -> dict[str, tuple[int, int]]:
     return {str(p.relative_to(run)): (p.stat().st_mtime_ns, p.stat().st_size) for p in run.rglob("*") if p.is_file()}
 
 
+def wait_until_stopped(pids: list[int], timeout: float = 10) -> None:
+    """Until every process in ``pids`` is in state T (stopped), as /proc/PID/stat says."""
+    deadline = time.monotonic() + timeout
+    for pid in pids:
+        while Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "T":
+            assert time.monotonic() < deadline, f"pid {pid} did not stop within {timeout} s"
+            time.sleep(0.01)
+
+
 @pytest.mark.parametrize("first", ["resume", "sweep"])
 def test_a_second_process_on_a_run_is_refused_and_writes_nothing(tmp_path, first):
     run = tmp_path / "run"
@@ -279,6 +289,7 @@ def test_a_second_process_on_a_run_is_refused_and_writes_nothing(tmp_path, first
         children = [holder.pid] + [int(p) for p in pgrep.split()]
         for pid in children:
             os.kill(pid, signal.SIGSTOP)  # the holder keeps its lock but writes nothing meanwhile
+        wait_until_stopped(children)  # SIGSTOP returns before the process has stopped: a write may finish
         before = snapshot(run)
         second = run_herkit("train", "--resume", str(run))
         assert second.returncode == 2 and "herkit: error:" in second.stderr and "Traceback" not in second.stderr

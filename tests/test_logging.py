@@ -65,7 +65,7 @@ def test_timers_add_up_named_blocks_and_pop_resets():
     with pytest.raises(ValueError), timers("learner"):
         raise ValueError  # a block that raises still counts
     totals = timers.pop()
-    assert set(totals) == {"env", "learner"} and 0.02 <= totals["env"] < 0.5
+    assert set(totals) == {"env", "learner"} and 0.02 <= totals["env"] < 10  # the upper bound: a stalled worker
     assert timers.pop() == {}
 
 

@@ -71,9 +71,10 @@ def test_running_sets_torch_s_count_and_times_the_probe_s_updates(monkeypatch):
 
 
 @pytest.mark.integration
-def test_the_thread_count_changes_no_number(tmp_path):
+def test_the_thread_count_changes_no_number(tmp_path, monkeypatch):
     """What the adaptive count relies on: on this machine torch's kernels give the same numbers with 1
     and 2 threads, at the recipe's layer sizes; the run that chose its count per epoch equals both."""
+    monkeypatch.setenv("HERKIT_CORES", "2")  # the auto run probes 2 threads against 1 on a larger machine too
     args = ("--env", "FetchReach-v4", "--epochs", "1", "--cycles", "2", "--batches-per-cycle", "12",
             "--test-rollouts", "2", "--buffer-size", "5000", "--device", "cpu", "--seed", "5")  # fmt: skip
     for algo in ("td3", "tqc"):
