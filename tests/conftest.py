@@ -34,16 +34,22 @@ def run_herkit(*args: str, timeout: float = 600, **kwargs) -> subprocess.Complet
     return subprocess.run(herkit_cmd(*args), capture_output=True, text=True, timeout=timeout, env=env, **kwargs)
 
 
-STARTED: list[subprocess.Popen[str]] = []  # by start(), in this test
+STARTED: list[subprocess.Popen[str]] = []  # by popen(), in this test
+
+
+def popen(cmd: list[str], **kwargs) -> subprocess.Popen[str]:
+    """Start ``cmd`` unbuffered with its output piped, and return at once (to signal or kill it
+    mid-run). A process still running when its test ends (a test that failed before it stopped it)
+    is stopped then."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env, **kwargs)
+    STARTED.append(proc)
+    return proc
 
 
 def start(*args: str) -> subprocess.Popen[str]:
-    """Start the real CLI and return at once (to signal or kill it mid-run). A process still running
-    when its test ends (a test that failed before it stopped it) is stopped then."""
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen(herkit_cmd(*args), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
-    STARTED.append(proc)
-    return proc
+    """Start the real CLI (popen)."""
+    return popen(herkit_cmd(*args))
 
 
 @pytest.fixture(autouse=True)

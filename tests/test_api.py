@@ -3,7 +3,6 @@ registry, env factories, the per-epoch callback, Ctrl-C, and the notebook under 
 
 import json
 import signal
-import subprocess
 import sys
 import textwrap
 from pathlib import Path
@@ -16,7 +15,7 @@ import herkit
 from herkit.agents import losses
 from herkit.agents.base import LearnerBase, TensorBatch, frozen
 from herkit.core import registry
-from tests.conftest import QUICK, epoch_line, rows, run_herkit, wait_for_line
+from tests.conftest import QUICK, epoch_line, popen, rows, run_herkit, wait_for_line
 from tests.goal_envs import make_point_goal
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,8 +121,7 @@ def test_ctrl_c_in_python_checkpoints_then_raises_keyboard_interrupt_and_resume_
         except KeyboardInterrupt as stopped:
             print("caught", type(stopped).__name__, stopped.run_dir, flush=True)
     """)
-    proc = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)  # fmt: skip
+    proc = popen([sys.executable, "-c", script], cwd=ROOT)
     wait_for_line(proc, epoch_line(1))  # of a budget it cannot reach before the signal lands
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=120)

@@ -270,7 +270,6 @@ def test_a_second_process_on_a_run_is_refused_and_writes_nothing(tmp_path, first
     assert run_herkit("train", *TINY, "--epochs", "1", "--out", str(run)).returncode == 0
     if first == "resume":
         holder = start("train", "--resume", str(run), "--epochs", "1000")
-        past_first = re.compile(r" (?:[2-9]|[1-9]\d+)/1000 \|")  # the run's own progress bar
     else:
         spec = tmp_path / "spec.toml"
         spec.write_text(
@@ -279,12 +278,12 @@ def test_a_second_process_on_a_run_is_refused_and_writes_nothing(tmp_path, first
         )
         holder = start("sweep", str(spec))
         run = tmp_path / "sweep" / "FetchReach-v4" / "a" / "s4"
-        # the sweep's status line is a poll (every second), so it may skip epoch 2: any epoch past the first
-        past_first = re.compile(r"epoch (?:[2-9]|[1-9]\d+)/1000")
     children = [holder.pid]
     try:
-        # 1000 tiny epochs: the holder is still training (and holding its lock) when it is stopped below
-        wait_for_line(holder, past_first, timeout=180)
+        # any epoch past the first, in the run's summary line or the sweep's status line (a poll, once a
+        # second, which may skip epoch 2); of 1000 tiny epochs, so the holder is still training (and
+        # holding its lock) when it is stopped below
+        wait_for_line(holder, re.compile(r"\bepoch +(?:[2-9]|[1-9]\d+)/1000\b"), timeout=180)
         pgrep = subprocess.run(["pgrep", "-P", str(holder.pid)], capture_output=True, text=True).stdout
         children = [holder.pid] + [int(p) for p in pgrep.split()]
         for pid in children:
