@@ -12,6 +12,14 @@ multi-step targets (a random window of N states per transition: the target nets 
 
 Prints ms per update with the spread over repeats, alternating the configurations
 (the machine is noisy), and writes JSON. On CUDA it synchronises around each timed block.
+
+Each row also has the update's matmul work (GFLOP, counted by ``torch.utils.flop_counter`` on the
+update itself: the forward and backward matmuls of every net, so it scales with the batch) and the
+rate it ran at, as a fraction of what the device does on the nets' own largest matmul timed in
+the same repeats: the critics' hidden layer, ``baddbmm`` of (critics, batch, hidden) x (critics,
+hidden, hidden), in the precision's dtype for the hidden layers. A fraction near 1 says the update is
+bound by its arithmetic: only less of it (fewer updates, a smaller batch, narrower nets) makes it
+cheaper; a small one says overhead (per-op dispatch, the elementwise ops) is the lever.
 """
 
 from __future__ import annotations
@@ -24,6 +32,7 @@ import time
 from pathlib import Path
 
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 from herkit.agents import losses
 from herkit.agents.base import LearnerBase, TensorBatch, TensorWindow, make_learner
@@ -77,6 +86,35 @@ def time_updates(learner: LearnerBase, batch: TensorBatch, n: int, device: torch
     return (time.perf_counter() - start) / n * 1e3
 
 
+def update_flops(learner: LearnerBase, batch: TensorBatch, algo: str = "td3") -> float:
+    """Matmul FLOPs of one update, averaged over ``policy_delay`` updates (TD3's actor steps every second)."""
+    n = learner.config.policy_delay
+    counter = FlopCounterMode(display=False)
+    with counter:
+        time_updates(learner, batch, n, batch.inputs.device, algo)
+    return counter.get_total_flops() / n
+
+
+def hidden_matmul(critics: int, batch: int, hidden: int, dtype: torch.dtype, device: torch.device):
+    """The critics' hidden layer as the update runs it (``EnsembleLinear``), and its FLOPs."""
+    g = torch.Generator().manual_seed(0)
+    bias, x, w = (torch.randn(*shape, generator=g).to(device, dtype) for shape in
+                  ((critics, 1, hidden), (critics, batch, hidden), (critics, hidden, hidden)))  # fmt: skip
+    return (lambda: torch.baddbmm(bias, x, w)), 2.0 * critics * batch * hidden * hidden
+
+
+def time_matmul(matmul, n: int, device: torch.device) -> float:
+    """ms per call of ``matmul``."""
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    for _ in range(n):
+        matmul()
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    return (time.perf_counter() - start) / n * 1e3
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu")
@@ -96,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_flush_denormal(True)
     device = torch.device(args.device)
     cases = [(a, p, b, n) for b in args.batch for p in args.precision for a in args.algo for n in args.n_step]
-    learners, batches = {}, {}
+    learners, batches, flops, matmul_of = {}, {}, {}, {}
+    matmuls: dict[tuple, tuple] = {}  # (critics, batch, hidden, dtype) -> (call, FLOPs)
     for algo, precision, batch, n_step in cases:
         overrides = {
             "algo": algo.removesuffix("-autograd"),
@@ -109,18 +148,34 @@ def main(argv: list[str] | None = None) -> int:
         learners[case] = make_learner(PUSH, cfg.agent, device, seed=0, demos=cfg.demos if args.demos else None)
         batches[case] = random_batch(batch, device, batch // 2 if args.demos else 0, n_step)
         time_updates(learners[case], batches[case], args.warmup, device, algo)  # warm-up
+        flops[case] = update_flops(learners[case], batches[case], algo)
+        dtype = torch.float32 if precision == "fp32" else torch.bfloat16
+        key = (cfg.agent.n_critics, batch, cfg.agent.hidden_size, dtype)
+        if key not in matmuls:
+            matmuls[key] = hidden_matmul(*key, device)
+            time_matmul(matmuls[key][0], args.warmup, device)
+        matmul_of[case] = key
     times: dict[tuple[str, str, int, int], list[float]] = {c: [] for c in cases}
+    matmul_times: dict[tuple, list[float]] = {key: [] for key in matmuls}
     for _ in range(args.repeats):
         for case in cases:
             times[case].append(time_updates(learners[case], batches[case], args.updates, device, case[0]))
+        for key in matmul_times:
+            matmul_times[key].append(time_matmul(matmuls[key][0], args.updates, device))
     print(
         f"update on {device} ({torch.get_num_threads()} threads), ms per update, median of "
         f"{args.repeats} x {args.updates}{' (half demo rows)' if args.demos else ''}; ratio: this / the first "
-        "learner's (first --n-step's)"
+        "learner's (first --n-step's); the update's matmul GFLOP, its rate, and that rate over the hidden "
+        "layer's matmul alone (the same shape and dtype, timed in the same repeats)"
     )
     rows = []
-    for (algo, precision, batch, n_step), ms in times.items():
+    for case, ms in times.items():
+        algo, precision, batch, n_step = case
         first = statistics.median(times[(args.algo[0], precision, batch, args.n_step[0])])
+        key = matmul_of[case]
+        matmul_ms = statistics.median(matmul_times[key])
+        rate = flops[case] / statistics.median(ms) / 1e6  # GFLOP/s
+        matmul_rate = matmuls[key][1] / matmul_ms / 1e6
         row = {
             "algo": algo,
             "precision": precision,
@@ -130,12 +185,18 @@ def main(argv: list[str] | None = None) -> int:
             "min_ms": min(ms),
             "max_ms": max(ms),
             "ratio_to_first": statistics.median(ms) / first,
+            "gflop": flops[case] / 1e9,
+            "gflop_per_s": rate,
+            "hidden_matmul_gflop_per_s": matmul_rate,
+            "fraction_of_hidden_matmul": rate / matmul_rate,
         }
         rows.append(row)
         steps = f" n-step {n_step}" if len(args.n_step) > 1 else ""
         print(
             f"  {algo:<12} {precision:<11} batch {batch:>5}{steps}: {row['median_ms']:7.2f} ms  "
-            f"(min {row['min_ms']:.2f}, max {row['max_ms']:.2f})  {row['ratio_to_first']:.2f}x"
+            f"(min {row['min_ms']:.2f}, max {row['max_ms']:.2f})  {row['ratio_to_first']:.2f}x  "
+            f"{row['gflop']:.2f} GFLOP at {rate:.0f} GFLOP/s = {rate / matmul_rate:.2f} of the hidden matmul's "
+            f"{matmul_rate:.0f}"
         )
     if args.json:
         meta = {

@@ -41,6 +41,12 @@ def test_update_bench_times_every_learner_with_multi_step_windows(tmp_path):
     rows = json.loads(out.read_text())["rows"]
     assert {(r["algo"], r["n_step"]) for r in rows} == {("td3", 1), ("td3", 3), ("tqc", 1), ("tqc", 3)}
     assert all(r["median_ms"] > 0 for r in rows)
+    # the update's matmul work, counted on the update itself (tests/test_update_cost.py has the hand count)
+    gflop = {(r["algo"], r["n_step"]): r["gflop"] for r in rows}
+    assert gflop[("tqc", 1)] == pytest.approx(2 * 2_285_568 * 8 / 1e9)
+    assert gflop[("td3", 1)] == pytest.approx(2 * 1_583_872 * 8 / 1e9)  # over the policy delay's 2 updates
+    assert gflop[("tqc", 3)] > gflop[("tqc", 1)]  # the target nets run on 3 states a transition
+    assert all(0 < r["fraction_of_hidden_matmul"] == r["gflop_per_s"] / r["hidden_matmul_gflop_per_s"] for r in rows)
 
 
 SHELL_PROGRAMS = sorted([*ROOT.glob("benchmarks/*.sh"), *ROOT.glob("scripts/*.sh")])
