@@ -80,42 +80,6 @@ def _time_cli(config: Any, run_dir: Path) -> tuple[dict[str, Any], float]:
     return row, row["epoch_s"]
 
 
-def update_flops(
-    obs_dim: int,
-    goal_dim: int,
-    action_dim: int,
-    batch: int,
-    hidden: int = 256,
-    layers: int = 3,
-    n_critics: int = 2,
-    policy_delay: int = 2,
-) -> float:
-    """Matmul FLOPs of one learner update as herkit runs it (2 FLOPs per multiply-add)."""
-
-    def mlp(in_dim: int, out_dim: int) -> float:
-        widths = [in_dim] + [hidden] * layers + [out_dim]
-        return sum(2.0 * batch * a * b for a, b in zip(widths[:-1], widths[1:]))
-
-    in_dim = obs_dim + goal_dim
-    actor, critic = mlp(in_dim, action_dim), mlp(in_dim + action_dim, 1)
-    target = actor + n_critics * critic  # no-grad forwards
-    critic_step = 3 * n_critics * critic  # forward + grads of inputs and weights
-    actor_step = 3 * actor + 2 * critic  # actor fwd + bwd; Q1 forward + input grads (weights frozen)
-    return target + critic_step + actor_step / policy_delay
-
-
-def matmul_gflops(batch: int, dtype: torch.dtype, repeats: int = 200) -> float:
-    """Measured matmul rate at the learner's hidden-layer shape (batch x 256) @ (256 x 256)."""
-    a = torch.randn(batch, 256).to(dtype)
-    w = torch.randn(256, 256).to(dtype)
-    for _ in range(20):
-        a @ w
-    start = time.perf_counter()
-    for _ in range(repeats):
-        a @ w
-    return 2.0 * batch * 256 * 256 * repeats / (time.perf_counter() - start) / 1e9
-
-
 def env_floor(env_id: str, steps: int = 2000) -> dict[str, float]:
     """The physics share of real env steps: mj_step time inside ``steps`` random-action steps.
 
@@ -153,15 +117,27 @@ def env_floor(env_id: str, steps: int = 2000) -> dict[str, float]:
 
 
 def floors(env_id: str, batches: list[int]) -> dict[str, Any]:
+    """The env's physics rate, and per batch the paper learner's matmul FLOPs per update (counted on the
+    update itself) over the rate of its hidden layer's matmul: the time the arithmetic alone would take."""
+    from update_bench import hidden_matmul, random_batch, time_matmul, update_flops
+
+    from herkit.agents.base import make_learner
+    from herkit.core.config import make_config, resolve
     from herkit.core.envs import probe
 
     spec, _ = probe(env_id)
+    cfg = resolve(make_config({"env_id": env_id}), spec.horizon)
+    cpu = torch.device("cpu")
+    learner = make_learner(spec, cfg.agent, cpu, seed=0)
     out: dict[str, Any] = {"env": env_floor(env_id), "learner": {}}
     for batch in batches:
-        flops = update_flops(spec.obs_dim, spec.goal_dim, spec.action_dim, batch)
+        data = random_batch(batch, cpu, obs=spec.obs_dim + spec.goal_dim, action=spec.action_dim)
+        flops = update_flops(learner, data)
         entry = {"gflop_per_update": flops / 1e9}
         for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
-            gflops = matmul_gflops(batch, dtype)
+            matmul, matmul_flops = hidden_matmul(cfg.agent.n_critics, batch, cfg.agent.hidden_size, dtype, cpu)
+            time_matmul(matmul, 20, cpu)
+            gflops = matmul_flops / time_matmul(matmul, 200, cpu) / 1e6
             entry[f"{name}_gflops"] = gflops
             entry[f"{name}_floor_ms"] = flops / (gflops * 1e9) * 1e3
         out["learner"][batch] = entry

@@ -42,7 +42,10 @@ from herkit.core.envs import EnvSpec
 PUSH = EnvSpec("FetchPush-v4", obs_dim=25, goal_dim=3, action_dim=4, max_action=1.0, horizon=50)
 
 
-def random_batch(batch: int, device: torch.device, demo_rows: int = 0, n_step: int = 1) -> TensorBatch:
+def random_batch(
+    batch: int, device: torch.device, demo_rows: int = 0, n_step: int = 1, obs: int = 28, action: int = 4
+) -> TensorBatch:
+    """Random learner inputs of ``obs`` values (observation and goal; FetchPush's 28 unless given) and actions."""
     g = torch.Generator().manual_seed(0)
     is_demo = None
     if demo_rows:
@@ -51,16 +54,16 @@ def random_batch(batch: int, device: torch.device, demo_rows: int = 0, n_step: i
     window = None
     if n_step > 1:
         window = TensorWindow(
-            inputs=torch.randn(batch, n_step, 28, generator=g).to(device),
+            inputs=torch.randn(batch, n_step, obs, generator=g).to(device),
             reward=(-torch.randint(0, 2, (batch, n_step), generator=g).float()).to(device),
             steps=torch.randint(1, n_step + 1, (batch,), generator=g).to(device),
             terminal=torch.zeros(batch, device=device),
             weights=losses.n_step_weights(n_step, "lambda", 0.7).to(device),
         )
     return TensorBatch(
-        inputs=torch.randn(batch, 28, generator=g).to(device),
-        next_inputs=torch.randn(batch, 28, generator=g).to(device),
-        action=(torch.rand(batch, 4, generator=g) * 2 - 1).to(device),
+        inputs=torch.randn(batch, obs, generator=g).to(device),
+        next_inputs=torch.randn(batch, obs, generator=g).to(device),
+        action=(torch.rand(batch, action, generator=g) * 2 - 1).to(device),
         reward=(-torch.randint(0, 2, (batch,), generator=g).float()).to(device),
         is_demo=is_demo.to(device) if is_demo is not None else None,
         window=window,
