@@ -5,6 +5,7 @@
     python benchmarks/update_bench.py --threads 1 --json out.json
     python benchmarks/update_bench.py --algo td3 sac tqc tqc-autograd --precision fp32 --batch 1024
     python benchmarks/update_bench.py --algo td3 tqc --n-step 1 3 --precision bf16-hidden --batch 1024
+    python benchmarks/update_bench.py --algo td3 tqc --precision fp32 --batch 256 1024 --profile 20
 
 ``tqc-autograd`` is TQC with its quantile Huber loss written as plain autograd ops (the formula,
 as herkit had it before the fused loss): the alternative to ``tqc`` in the same run. ``--n-step``:
@@ -118,6 +119,26 @@ def time_matmul(matmul, n: int, device: torch.device) -> float:
     return (time.perf_counter() - start) / n * 1e3
 
 
+MATMULS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+RELU = ("aten::clamp_min", "aten::relu", "aten::threshold_backward")
+
+
+def time_shares(learner: LearnerBase, batch: TensorBatch, n: int, algo: str = "td3") -> dict[str, float]:
+    """Where ``n`` updates spend their time, as fractions of the profiled total: the matmuls (forward and
+    backward), ReLU (forward and backward), TQC's quantile Huber loss (the whole fused function) and the rest."""
+    from torch.profiler import ProfilerActivity, profile
+
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        time_updates(learner, batch, n, batch.inputs.device, algo)
+    events = prof.key_averages()
+    total = sum(e.self_cpu_time_total for e in events)
+    matmul = sum(e.self_cpu_time_total for e in events if e.key in MATMULS)
+    relu = sum(e.self_cpu_time_total for e in events if e.key in RELU)
+    loss = sum(e.cpu_time_total for e in events if e.key == "_QuantileHuber")
+    return {"matmul": matmul / total, "relu": relu / total, "quantile_loss": loss / total,
+            "other": (total - matmul - relu - loss) / total}  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--device", default="cpu")
@@ -131,6 +152,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--demos", action="store_true", help="half of each batch demo rows (BC + Q-filter)")
     parser.add_argument("--n-step", type=int, nargs="+", default=[1], help="multi-step targets over N states")
     parser.add_argument("--json", default=None)
+    parser.add_argument(
+        "--profile", type=int, default=0, metavar="N",
+        help="also profile N updates of each configuration and print where their time goes (matmuls, ReLU, "
+        "TQC's quantile loss, the rest)",
+    )  # fmt: skip
     args = parser.parse_args(argv)
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -201,6 +227,13 @@ def main(argv: list[str] | None = None) -> int:
             f"{row['gflop']:.2f} GFLOP at {rate:.0f} GFLOP/s = {rate / matmul_rate:.2f} of the hidden matmul's "
             f"{matmul_rate:.0f}"
         )
+    if args.profile:
+        print(f"where {args.profile} updates spend their time (torch.profiler, self CPU time)")
+        for row, case in zip(rows, times):
+            shares = time_shares(learners[case], batches[case], args.profile, case[0])
+            row["time_shares"] = shares
+            print(f"  {case[0]:<12} {case[1]:<11} batch {case[2]:>5}: " + ", ".join(
+                f"{name.replace('_', ' ')} {share:.0%}" for name, share in shares.items()))  # fmt: skip
     if args.json:
         meta = {
             "device": str(device),

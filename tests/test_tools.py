@@ -34,7 +34,7 @@ def test_update_bench_times_every_learner_with_multi_step_windows(tmp_path):
     """In its own process: the benchmark sets torch's global flush-to-zero and thread count."""
     out = tmp_path / "u.json"
     argv = ["--algo", "td3", "tqc", "--precision", "fp32", "--batch", "8", "--updates", "2", "--repeats", "1"]
-    argv += ["--n-step", "1", "3", "--threads", "1", "--json", str(out)]
+    argv += ["--n-step", "1", "3", "--threads", "1", "--profile", "1", "--json", str(out)]
     subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "update_bench.py"), *argv], check=True, capture_output=True
     )
@@ -47,6 +47,9 @@ def test_update_bench_times_every_learner_with_multi_step_windows(tmp_path):
     assert gflop[("td3", 1)] == pytest.approx(2 * 1_583_872 * 8 / 1e9)  # over the policy delay's 2 updates
     assert gflop[("tqc", 3)] > gflop[("tqc", 1)]  # the target nets run on 3 states a transition
     assert all(0 < r["fraction_of_hidden_matmul"] == r["gflop_per_s"] / r["hidden_matmul_gflop_per_s"] for r in rows)
+    shares = {(r["algo"], r["n_step"]): r["time_shares"] for r in rows}
+    assert all(sum(s.values()) == pytest.approx(1.0) and s["matmul"] > 0 for s in shares.values())
+    assert shares[("td3", 1)]["quantile_loss"] == 0 < shares[("tqc", 1)]["quantile_loss"]
 
 
 SHELL_PROGRAMS = sorted([*ROOT.glob("benchmarks/*.sh"), *ROOT.glob("scripts/*.sh")])
