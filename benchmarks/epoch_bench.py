@@ -126,7 +126,7 @@ def floors(env_id: str, batches: list[int]) -> dict[str, Any]:
     from herkit.core.envs import probe
 
     spec, _ = probe(env_id)
-    cfg = resolve(make_config({"env_id": env_id}), spec.horizon)
+    cfg = resolve(make_config({"env_id": env_id}), spec)
     cpu = torch.device("cpu")
     learner = make_learner(spec, cfg.agent, cpu, seed=0)
     out: dict[str, Any] = {"env": env_floor(env_id), "learner": {}}

@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--profile", type=int, default=0, metavar="N",
         help="also profile N updates of each configuration and print where their time goes (matmuls, ReLU, "
-        "TQC's quantile loss, the rest)",
+        "TQC's quantile loss, the rest; shares of the host's profiled time, so on CUDA the launch time only)",
     )  # fmt: skip
     args = parser.parse_args(argv)
     if args.threads:
@@ -178,7 +178,7 @@ def main(argv: list[str] | None = None) -> int:
         batches[case] = random_batch(batch, device, batch // 2 if args.demos else 0, n_step)
         time_updates(learners[case], batches[case], args.warmup, device, algo)  # warm-up
         flops[case] = update_flops(learners[case], batches[case], algo)
-        dtype = torch.float32 if precision == "fp32" else torch.bfloat16
+        dtype = torch.float32 if cfg.agent.precision == "fp32" else torch.bfloat16  # auto resolved
         key = (cfg.agent.n_critics, batch, cfg.agent.hidden_size, dtype)
         if key not in matmuls:
             matmuls[key] = hidden_matmul(*key, device)

@@ -2,10 +2,13 @@
 
 ``torch.utils.flop_counter`` counts the matmul FLOPs of one update (forward and backward, every
 net) on the paper's networks; the test derives the same number from the layer shapes and the
-algorithm's steps. An update that did more work than it must (gradients for the critics' weights in
-the actor step, TD3's actor through both critics, an actor step every update under a policy delay,
-gradients through the target) would count more; ``benchmarks/update_bench.py`` reports the same count
-per update beside its rate (docs/performance.md, where an update's time goes).
+algorithm's steps. An update that did matmuls it need not (gradients for the critics' weights in the
+actor step, which the last test shows; TD3's actor through both critics; an actor step every update
+under a policy delay; SAC's next action drawn with gradients) would count more. What costs the same
+matmuls (the online actor where the target actor belongs, a missing ``detach`` on a target that no
+net upstream needs) is for tests/test_learner.py and tests/test_sac.py, which check the numbers.
+``benchmarks/update_bench.py`` reports the same count per update beside its rate (docs/performance.md,
+where the time goes).
 """
 
 import contextlib
