@@ -119,7 +119,7 @@ def env_floor(env_id: str, steps: int = 2000) -> dict[str, float]:
 def floors(env_id: str, batches: list[int]) -> dict[str, Any]:
     """The env's physics rate, and per batch the paper learner's matmul FLOPs per update (counted on the
     update itself) over the rate of its hidden layer's matmul: the time the arithmetic alone would take."""
-    from update_bench import hidden_matmul, random_batch, time_matmul, update_flops
+    from update_bench import hidden_matmul, random_batch, time_calls, update_flops
 
     from herkit.agents.base import make_learner
     from herkit.core.config import make_config, resolve
@@ -136,8 +136,8 @@ def floors(env_id: str, batches: list[int]) -> dict[str, Any]:
         entry = {"gflop_per_update": flops / 1e9}
         for name, dtype in (("fp32", torch.float32), ("bf16", torch.bfloat16)):
             matmul, matmul_flops = hidden_matmul(cfg.agent.n_critics, batch, cfg.agent.hidden_size, dtype, cpu)
-            time_matmul(matmul, 20, cpu)
-            gflops = matmul_flops / time_matmul(matmul, 200, cpu) / 1e6
+            time_calls(matmul, 20, cpu)
+            gflops = matmul_flops / time_calls(matmul, 200, cpu) / 1e6
             entry[f"{name}_gflops"] = gflops
             entry[f"{name}_floor_ms"] = flops / (gflops * 1e9) * 1e3
         out["learner"][batch] = entry

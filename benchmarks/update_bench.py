@@ -74,20 +74,23 @@ def random_batch(
 FUSED_QUANTILE_HUBER_LOSS = losses.quantile_huber_loss
 
 
-def time_updates(learner: LearnerBase, batch: TensorBatch, n: int, device: torch.device, algo: str = "td3") -> float:
-    def sync() -> None:
-        if device.type == "cuda":
-            torch.cuda.synchronize()
+def time_calls(call, n: int, device: torch.device) -> float:
+    """ms per call of ``call`` over ``n`` calls, synchronising around them on CUDA."""
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    for _ in range(n):
+        call()
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    return (time.perf_counter() - start) / n * 1e3
 
+
+def time_updates(learner: LearnerBase, batch: TensorBatch, n: int, device: torch.device, algo: str = "td3") -> float:
     losses.quantile_huber_loss = (  # type: ignore[assignment]
         losses.quantile_huber_loss_autograd if algo == "tqc-autograd" else FUSED_QUANTILE_HUBER_LOSS
     )
-    sync()
-    start = time.perf_counter()
-    for _ in range(n):
-        learner.update(batch)
-    sync()
-    return (time.perf_counter() - start) / n * 1e3
+    return time_calls(lambda: learner.update(batch), n, device)
 
 
 def update_flops(learner: LearnerBase, batch: TensorBatch, algo: str = "td3") -> float:
@@ -105,18 +108,6 @@ def hidden_matmul(critics: int, batch: int, hidden: int, dtype: torch.dtype, dev
     bias, x, w = (torch.randn(*shape, generator=g).to(device, dtype) for shape in
                   ((critics, 1, hidden), (critics, batch, hidden), (critics, hidden, hidden)))  # fmt: skip
     return (lambda: torch.baddbmm(bias, x, w)), 2.0 * critics * batch * hidden * hidden
-
-
-def time_matmul(matmul, n: int, device: torch.device) -> float:
-    """ms per call of ``matmul``."""
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-    start = time.perf_counter()
-    for _ in range(n):
-        matmul()
-    if device.type == "cuda":
-        torch.cuda.synchronize()
-    return (time.perf_counter() - start) / n * 1e3
 
 
 MATMULS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
@@ -182,7 +173,7 @@ def main(argv: list[str] | None = None) -> int:
         key = (cfg.agent.n_critics, batch, cfg.agent.hidden_size, dtype)
         if key not in matmuls:
             matmuls[key] = hidden_matmul(*key, device)
-            time_matmul(matmuls[key][0], args.warmup, device)
+            time_calls(matmuls[key][0], args.warmup, device)
         matmul_of[case] = key
     times: dict[tuple[str, str, int, int], list[float]] = {c: [] for c in cases}
     matmul_times: dict[tuple, list[float]] = {key: [] for key in matmuls}
@@ -190,7 +181,7 @@ def main(argv: list[str] | None = None) -> int:
         for case in cases:
             times[case].append(time_updates(learners[case], batches[case], args.updates, device, case[0]))
         for key in matmul_times:
-            matmul_times[key].append(time_matmul(matmuls[key][0], args.updates, device))
+            matmul_times[key].append(time_calls(matmuls[key][0], args.updates, device))
     print(
         f"update on {device} ({torch.get_num_threads()} threads), ms per update, median of "
         f"{args.repeats} x {args.updates}{' (half demo rows)' if args.demos else ''}; ratio: this / the first "
