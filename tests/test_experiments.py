@@ -229,6 +229,21 @@ def test_sweep_spec_errors(tmp_path):
     )
     with pytest.raises(sweep.SweepError, match="demos_record must be a number of episodes > 0"):
         sweep.load(zero)
+    two_variants = '[sweep]\nenvs = ["FetchReach-v4"]\n[variants.a]\n[variants.b]\n'
+    judged = spec_file(tmp_path, two_variants + '[protocol]\nin_sb3_epochs = ["b"]\n')
+    assert sweep.load(judged).in_sb3_epochs == {"b"}
+    assert sweep.load(spec_file(tmp_path, two_variants)).in_sb3_epochs == set()  # none judged so without it
+    stranger = spec_file(tmp_path, two_variants + '[protocol]\nin_sb3_epochs = ["b", "c"]\n')
+    with pytest.raises(sweep.SweepError, match=r"in_sb3_epochs names \['c'\], not among the spec's variants"):
+        sweep.load(stranger)
+    typo = spec_file(tmp_path, two_variants + '[protocol]\nin_sb3_epoch = ["b"]\n')
+    with pytest.raises(sweep.SweepError, match=r"\[protocol\] takes only in_sb3_epochs"):
+        sweep.load(typo)
+    section = spec_file(tmp_path, two_variants + "[protocols]\n")
+    with pytest.raises(
+        sweep.SweepError, match=r"unknown section\(s\) protocols \(use sweep, defaults, variants, protocol\)"
+    ):
+        sweep.load(section)
 
 
 @pytest.mark.integration

@@ -190,7 +190,7 @@ def test_main_keeps_a_finished_extra_run_while_the_sweeps_own_run_of_it_is_unfin
     write(spec_runs[0].out, [0.1])  # the sweep's own run of base seed 1 started, then stopped
     write(spec_runs[1].out, solved_at(4))
     write(tmp_path / "extra", solved_at(3))
-    spec = type("Spec", (), {"runs": spec_runs})
+    spec = type("Spec", (), {"runs": spec_runs, "in_sb3_epochs": frozenset()})
     monkeypatch.setattr(time_to_solve.sweep, "load", lambda path, log: spec)
     argv = ["tts", "s.toml", "--baseline", "base", "--no-train", "--extra", f"base/s1={tmp_path / 'extra'}"]
     monkeypatch.setattr("sys.argv", [*argv, "-o", str(tmp_path / "out")])
@@ -203,6 +203,9 @@ def test_main_keeps_a_finished_extra_run_while_the_sweeps_own_run_of_it_is_unfin
     write(spec_runs[0].out, solved_at(6))
     assert time_to_solve.main() == 0
     assert json.loads((tmp_path / "out.json").read_text())["variants"]["base"]["seeds"]["1"]["epoch_0.9"] == 6
+    spec.in_sb3_epochs = frozenset({"fast"})  # the spec's [protocol] reaches the verdict
+    assert time_to_solve.main() == 0
+    assert json.loads((tmp_path / "out.json").read_text())["variants"]["fast"]["protocol"]["unit"] == "sb3_epochs"
 
 
 def test_env_steps_to_solve_and_a_note_where_epochs_differ_in_size():
@@ -423,3 +426,85 @@ def test_a_variant_with_no_finished_pair_passes_no_check():
     new = time_to_solve.analyse(runs, {}, "base", 10, frozenset({("new", 1)}))["variants"]["new"]
     checks = new["protocol"]["checks"]
     assert not any(checks.values())  # 0 failures against 0 and 0 lower pairs pass nothing without a pair
+
+
+def test_mean_over_time_weights_each_test_by_its_epochs_length():
+    # Equal epochs, cut at an epoch's end: the plain epoch mean.
+    assert time_to_solve.mean_over_time([0.2, 0.4, 0.9], [1.0, 2.0, 3.0], 3.0) == pytest.approx(0.5)
+    # Unequal: the first epoch lasts 3 of the 4, so its 0.0 weighs three times the 0.8 (not (0 + .8) / 2).
+    assert time_to_solve.mean_over_time([0.0, 0.8], [3.0, 4.0], 4.0) == pytest.approx(0.2)
+    # Cut inside an epoch: that epoch counts up to the cut; later tests not at all.
+    assert time_to_solve.mean_over_time([0.0, 1.0, 1.0], [2.0, 4.0, 6.0], 3.0) == pytest.approx(1 / 3)
+
+
+def sb3_analysis(base_epochs, variant_epochs, variant_epoch_s, untimed=()):
+    """Baseline epochs of 10 s, the variant's of ``variant_epoch_s``; a clock (SB3 epoch) of 10 s for
+    every run but the baseline's seeds in ``untimed``; the variant judged in SB3 epochs."""
+    runs = {
+        "base": {seed: rows(solved_at(e, 30)) for seed, e in enumerate(base_epochs, 1)},
+        "cheap": {seed: rows(solved_at(e, 30), epoch_s=variant_epoch_s) for seed, e in enumerate(variant_epochs, 1)},
+    }
+    clocks = {v: {s: 10.0 for s in seeds if v == "cheap" or s not in untimed} for v, seeds in runs.items()}
+    return time_to_solve.analyse(runs, clocks, "base", 30, in_sb3_epochs=frozenset({"cheap"}))["variants"]["cheap"]
+
+
+def test_a_cost_lever_is_judged_in_sb3_epochs_not_epochs():
+    # 3 epochs later on every seed, but each epoch half as long: a median 6.5 SB3 epochs against 10.
+    cheap = sb3_analysis([10, 10, 11, 9, 9], [13, 13, 14, 12, 12], 5.0)
+    assert cheap["paired"]["unit"] == "sb3_epochs" and cheap["protocol"]["unit"] == "sb3_epochs"
+    assert cheap["paired"]["median_sb3_epochs_0.9"] == [6.5, 10.0]  # 13 x 5 s / 10 s against 10 x 10 s / 10 s
+    assert cheap["paired"]["differences"][1]["sb3_epochs_0.9"] == pytest.approx(6.5 - 10.0)
+    assert "median epoch to 0.9 at most 1 later" not in cheap["protocol"]["checks"]  # not applied to it
+    assert cheap["protocol"]["may_become_default"]
+    judged_in_epochs = analyse([10, 10, 11, 9, 9], [13, 13, 14, 12, 12], budget=30)["variants"]["fast"]["protocol"]
+    assert not judged_in_epochs["checks"]["median epoch to 0.9 at most 1 later"]  # the same runs, per epoch
+    dear = sb3_analysis([10, 10, 11, 9, 9], [13, 13, 14, 12, 12], 8.0)  # 10.4 SB3 epochs against 10
+    assert dear["paired"]["median_sb3_epochs_0.9"] == [pytest.approx(10.4), 10.0]
+    assert not dear["protocol"]["checks"]["median SB3 epochs to 0.9 no more"]
+    assert not dear["protocol"]["may_become_default"]
+
+
+def test_in_sb3_epochs_a_failure_ranks_last_and_a_pair_needs_both_clocks():
+    # Seeds 4 and 5 of the variant never solve (budget 30): its median is on a failure, whatever the rest.
+    failing = sb3_analysis([10, 10, 11, 9, 9], [2, 2, 2, 99, 99], 5.0)
+    assert failing["paired"]["median_sb3_epochs_0.9"] == [1.0, 10.0] and failing["paired"]["failed_0.9"] == [2, 0]
+    assert failing["protocol"]["checks"]["median SB3 epochs to 0.9 no more"]
+    assert not failing["protocol"]["checks"]["no more seeds failing 0.9"]
+    worse = sb3_analysis([10, 10, 11, 9, 9], [2, 2, 99, 99, 99], 5.0)
+    assert worse["paired"]["median_sb3_epochs_0.9"] == [None, 10.0]  # the median falls on a failure
+    assert not worse["protocol"]["checks"]["median SB3 epochs to 0.9 no more"]
+    untimed = sb3_analysis([10, 10, 11, 9, 9], [13, 13, 14, 12, 12], 5.0, untimed=(1,))
+    assert untimed["paired"]["seeds"] == [2, 3, 4, 5]  # the baseline's seed 1 has no clock: no pair
+    assert not untimed["protocol"]["checks"]["5 paired seeds with clocks"]
+
+
+def test_in_sb3_epochs_mean_success_is_compared_over_the_time_both_runs_have():
+    # Per epoch the variant is lower (.15 against .31 over the 4 epochs both have); per SB3 epoch it is
+    # higher: its epochs last 0.2 SB3 epochs, so over the 2.2 it took (0.0 for 0.4, 0.3 for 1.6, 0.95 for
+    # 0.2: .305) the baseline stood at 0.1.
+    runs = {
+        "base": {s: rows([0.1, 0.1, 0.1, 0.95]) for s in range(1, 6)},
+        "cheap": {s: rows([0.0, 0.0] + [0.3] * 8 + [0.95], epoch_s=2.0) for s in range(1, 6)},
+    }
+    clocks = {v: {s: 10.0 for s in range(1, 6)} for v in runs}
+    per_epoch = time_to_solve.analyse(runs, clocks, "base", 30)["variants"]["cheap"]
+    assert per_epoch["paired"]["pairs_with_lower_mean"] == 5
+    in_time = time_to_solve.analyse(runs, clocks, "base", 30, in_sb3_epochs=frozenset({"cheap"}))["variants"]["cheap"]
+    assert in_time["paired"]["pairs_with_lower_mean"] == 0
+    runs["cheap"][1] = rows([0.0] * 10 + [0.95], epoch_s=2.0)  # seed 1 lower in time too: 0.95 x 0.2 / 2.2 = .086
+    in_time = time_to_solve.analyse(runs, clocks, "base", 30, in_sb3_epochs=frozenset({"cheap"}))["variants"]["cheap"]
+    assert in_time["paired"]["pairs_with_lower_mean"] == 1
+
+
+def test_the_table_says_a_cost_levers_verdict_is_in_sb3_epochs():
+    runs = {
+        "base": {s: rows(solved_at(e, 30)) for s, e in enumerate([10, 10, 11, 9, 9], 1)},
+        "cheap": {s: rows(solved_at(e, 30), epoch_s=5.0) for s, e in enumerate([13, 13, 14, 12, 12], 1)},
+    }
+    clocks = {v: {s: 10.0 for s in range(1, 6)} for v in runs}
+    text = time_to_solve.table(time_to_solve.analyse(runs, clocks, "base", 30, in_sb3_epochs=frozenset({"cheap"})))
+    assert (
+        "cheap vs base (in SB3 epochs, over seeds 1, 2, 3, 4, 5 with clocks: median SB3 epochs to 0.9 6.5 "
+        "against 10.0, 0 against 0 failed, mean success lower in 0): median SB3 epochs to 0.9 no more: yes"
+    ) in text
+    assert text.rstrip().endswith("-> may become the default")

@@ -24,6 +24,15 @@ every seed that did, one epoch after the latest of them and after the budget); n
 seeds fail to reach 0.9; and its mean test success, over the epochs both runs of a pair have, is lower
 than its pair's in at most 3 pairs. Runs still going or cut short are shown but neither paired nor
 counted as failing.
+
+A variant that changes what an epoch costs as well as what it learns from (fewer updates a cycle, a
+smaller batch) is judged in SB3 epochs instead, where the spec's ``[protocol]`` table names it
+(``in_sb3_epochs = [...]``): over the paired seeds both of whose runs have a clock, its median SB3 epochs
+to 0.9 is no more than the baseline's (a seed that never got there ranks after every seed that did);
+no more of its paired seeds fail; and its mean test success over the SB3 epochs both runs of a pair
+have (each test weighted by its epoch's length in SB3 epochs) is lower than its pair's in at most 3
+pairs. Such a variant trades epochs for cheaper ones, so its epoch checks would judge the trade, not
+the result: they are not applied to it.
 """
 
 from __future__ import annotations
@@ -79,6 +88,18 @@ def to_solve(curve: list[float], level: float = THRESHOLDS[-1]) -> list[float]:
     """The curve up to and with its first epoch >= level: where the protocol's runs stop."""
     hit = next((i for i, x in enumerate(curve) if x >= level), None)
     return curve if hit is None else curve[: hit + 1]
+
+
+def mean_over_time(curve: list[float], times: list[float], until: float) -> float:
+    """Mean test success over [0, ``until``], each test's success standing for its own epoch (the span
+    since the previous test; the first from 0): the epoch mean where epochs are equally long."""
+    total, start = 0.0, 0.0
+    for success, end in zip(curve, times):
+        total += success * max(0.0, min(end, until) - start)
+        start = end
+        if end >= until:
+            break
+    return total / until
 
 
 def ranked_medians(groups: list[list[int | None]], budget: int) -> tuple[list[float | None], int]:
@@ -154,10 +175,13 @@ def analyse(
     baseline: str,
     budget: int,
     unfinished: frozenset[tuple[str, int]] = frozenset(),
+    in_sb3_epochs: frozenset[str] = frozenset(),
 ) -> dict[str, Any]:
     """Per-variant summaries, paired differences and the protocol's verdict. ``clocks``: each run's SB3
     epoch (seconds, or {"before": s, "after": s}). Runs in ``unfinished`` (variant, seed) are still
-    going or were cut short: shown, but not counted as failing to get there; so is a run with no epoch."""
+    going or were cut short: shown, but not counted as failing to get there; so is a run with no epoch.
+    Variants in ``in_sb3_epochs`` are judged in SB3 epochs, over the pairs with a clock (the module's
+    docstring)."""
     out: dict[str, Any] = {"variants": {}, "baseline": baseline, "budget_epochs": budget}
     for variant, seeds in runs.items():
         per_seed = {}
@@ -196,6 +220,9 @@ def analyse(
     base = out["variants"].get(baseline)
     for variant, summary in out["variants"].items():
         if base is None or variant == baseline:
+            continue
+        if variant in in_sb3_epochs:
+            summary["paired"], summary["protocol"] = judge_in_sb3_epochs(summary, base)
             continue
         finished = {seed for seed, e in summary["seeds"].items() if e["finished"]}
         pairs = sorted(finished & {seed for seed, e in base["seeds"].items() if e["finished"]})
@@ -236,6 +263,49 @@ def analyse(
                 + "): the epoch checks compare unlike units; compare env steps and SB3 epochs to 0.9"
             )
     return out
+
+
+def judge_in_sb3_epochs(summary: dict[str, Any], base: dict[str, Any]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The paired comparison and the verdict of a variant judged in SB3 epochs against ``base``: over
+    the seeds whose runs both finished and have a clock (the module's docstring)."""
+
+    def timed(e: dict[str, Any]) -> bool:
+        return bool(e["finished"] and e["sb3_epoch_s"])
+
+    pairs = sorted(
+        s for s, e in summary["seeds"].items() if timed(e) and s in base["seeds"] and timed(base["seeds"][s])
+    )
+    diffs, lower = {}, 0
+    for seed in pairs:
+        a, b = summary["seeds"][seed], base["seeds"][seed]
+        cut = [(to_solve(e["curve"]), [w / e["sb3_epoch_s"] for w in e["wall"]]) for e in (a, b)]
+        until = min(times[len(curve) - 1] for curve, times in cut)
+        own_mean, their_mean = (mean_over_time(curve, times, until) for curve, times in cut)
+        lower += own_mean < their_mean
+        diffs[seed] = {
+            key: a[key] - b[key] if a[key] is not None and b[key] is not None else None
+            for key in ("epoch_0.5", "epoch_0.9", "wall_0.9_s", "sb3_epochs_0.9")
+        }
+    medians = [
+        median_or_never([v["seeds"][s]["sb3_epochs_0.9"] for s in pairs]) if pairs else None for v in (summary, base)
+    ]
+    failed = [sum(v["seeds"][s]["epoch_0.9"] is None for s in pairs) for v in (summary, base)]
+    mine, theirs = medians
+    checks = {  # no pairs yet: nothing to compare, so no check passes; a median on a failure is no solve
+        "median SB3 epochs to 0.9 no more": bool(pairs) and mine is not None and (theirs is None or mine <= theirs),
+        "no more seeds failing 0.9": bool(pairs) and failed[0] <= failed[1],
+        "mean success (over SB3 epochs) lower in at most 3 pairs": bool(pairs) and lower <= 3,
+        "5 paired seeds with clocks": len(pairs) >= 5,
+    }
+    paired = {
+        "unit": "sb3_epochs",
+        "seeds": pairs,
+        "differences": diffs,
+        "pairs_with_lower_mean": lower,
+        "median_sb3_epochs_0.9": medians,
+        "failed_0.9": failed,
+    }
+    return paired, {"unit": "sb3_epochs", "checks": checks, "may_become_default": all(checks.values())}
 
 
 def median_cell(summary: dict[str, Any], key: str, show: Callable[[Any], str]) -> str:
@@ -285,9 +355,19 @@ def table(result: dict[str, Any]) -> str:
             checks = ", ".join(f"{k}: {'yes' if v else 'NO'}" for k, v in summary["protocol"]["checks"].items())
             verdict = "may become the default" if summary["protocol"]["may_become_default"] else "stays opt-in"
             paired = summary["paired"]
+            if paired.get("unit") == "sb3_epochs":
+                mine, theirs = (fmt(x, ".1f") if x is not None else "never" for x in paired["median_sb3_epochs_0.9"])
+                median = (
+                    f"in SB3 epochs, over seeds {', '.join(map(str, paired['seeds']))} with clocks: "
+                    f"median SB3 epochs to 0.9 {mine} against {theirs}"
+                )
+            else:
+                median = (
+                    f"over seeds {', '.join(map(str, paired['seeds']))}: median epoch to 0.9 "
+                    f"{fmt(paired['median_epoch_0.9'][0])} against {fmt(paired['median_epoch_0.9'][1])}"
+                )
             over = (
-                f"over seeds {', '.join(map(str, paired['seeds']))}: median epoch to 0.9 "
-                f"{fmt(paired['median_epoch_0.9'][0])} against {fmt(paired['median_epoch_0.9'][1])}, "
+                f"{median}, "
                 f"{paired['failed_0.9'][0]} against {paired['failed_0.9'][1]} failed, "
                 f"mean success lower in {paired['pairs_with_lower_mean']}"
                 if paired["seeds"]
@@ -393,7 +473,7 @@ def main(clock: Clock | None = None) -> int:
             if not rows:
                 parser.error(f"--extra {variant}/s{seed}: {path} has no epochs")
             runs.setdefault(variant, {})[seed] = rows
-    result = analyse(runs, run_clocks, args.baseline, budget, frozenset(unfinished))
+    result = analyse(runs, run_clocks, args.baseline, budget, frozenset(unfinished), spec.in_sb3_epochs)
     result["spec"], result["clocks_s"] = str(args.spec), clocks
     text = table(result)
     print(text)

@@ -116,6 +116,7 @@ class Sweep:
     jobs: int
     spec_path: Path
     log: Callable[[str], None] = field(default=print)
+    in_sb3_epochs: frozenset[str] = frozenset()  # [protocol]: variants the time-to-solve protocol judges in SB3 epochs
 
     def ready(self, run: SweepRun) -> bool:
         return run.teacher is None or run.teacher.state == "done"
@@ -170,10 +171,13 @@ def load(
 
     spec = _read_spec(path)
     head = spec.get("sweep", {})
-    unknown = set(spec) - {"sweep", "defaults", "variants"}
+    unknown = set(spec) - {"sweep", "defaults", "variants", "protocol"}
     if unknown:
-        raise SweepError(f"{path}: unknown section(s) {', '.join(sorted(unknown))} (use sweep, defaults, variants)")
+        raise SweepError(
+            f"{path}: unknown section(s) {', '.join(sorted(unknown))} (use sweep, defaults, variants, protocol)"
+        )
     envs, variants = head.get("envs"), spec.get("variants", {})
+    in_sb3_epochs = _protocol(path, spec.get("protocol", {}), variants)
     if seeds is not None:
         missing = sorted(set(seeds) - set(head.get("seeds", [0])))
         if missing:
@@ -260,7 +264,21 @@ def load(
             except EnvError as exc:
                 raise SweepError(f"{path}: {exc}") from None
             made.add(key)
-    return Sweep(chosen, out, jobs or int(head.get("jobs", available_cores())), path, log)
+    return Sweep(chosen, out, jobs or int(head.get("jobs", available_cores())), path, log, in_sb3_epochs)
+
+
+def _protocol(path: Path, protocol: Any, variants: dict[str, Any]) -> frozenset[str]:
+    """The spec's [protocol] table, read by the time-to-solve protocol (herkit.lab.solve) and ignored by
+    the sweep itself: ``in_sb3_epochs``, the variants judged in SB3 epochs instead of epochs."""
+    if not isinstance(protocol, dict) or set(protocol) - {"in_sb3_epochs"}:
+        raise SweepError(f"{path}: [protocol] takes only in_sb3_epochs = [variant names]")
+    names = protocol.get("in_sb3_epochs", [])
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise SweepError(f"{path}: [protocol] in_sb3_epochs must be a list of variant names")
+    strangers = sorted(set(names) - set(variants))
+    if strangers:
+        raise SweepError(f"{path}: [protocol] in_sb3_epochs names {strangers}, not among the spec's variants")
+    return frozenset(names)
 
 
 def _command(run: SweepRun) -> list[str]:
