@@ -473,6 +473,14 @@ def test_in_sb3_epochs_a_failure_ranks_last_and_a_pair_needs_both_clocks():
     worse = sb3_analysis([10, 10, 11, 9, 9], [2, 2, 99, 99, 99], 5.0)
     assert worse["paired"]["median_sb3_epochs_0.9"] == [None, 10.0]  # the median falls on a failure
     assert not worse["protocol"]["checks"]["median SB3 epochs to 0.9 no more"]
+    both = sb3_analysis([10, 10, 99, 99, 99], [2, 2, 99, 99, 99], 5.0)  # both medians on a failure: a tie
+    assert both["paired"]["median_sb3_epochs_0.9"] == [None, None]
+    assert both["protocol"]["checks"]["median SB3 epochs to 0.9 no more"]
+    theirs = sb3_analysis([10, 10, 99, 99, 99], [2, 2, 2, 99, 99], 5.0)  # only the baseline's on a failure
+    assert theirs["protocol"]["checks"]["median SB3 epochs to 0.9 no more"]
+    level = sb3_analysis([10] * 5, [20] * 5, 5.0)  # twice the epochs at half the cost: 10.0 against 10.0
+    assert level["paired"]["median_sb3_epochs_0.9"] == [10.0, 10.0]
+    assert level["protocol"]["checks"]["median SB3 epochs to 0.9 no more"]
     untimed = sb3_analysis([10, 10, 11, 9, 9], [13, 13, 14, 12, 12], 5.0, untimed=(1,))
     assert untimed["paired"]["seeds"] == [2, 3, 4, 5]  # the baseline's seed 1 has no clock: no pair
     assert not untimed["protocol"]["checks"]["5 paired seeds with clocks"]
@@ -505,6 +513,52 @@ def test_the_table_says_a_cost_levers_verdict_is_in_sb3_epochs():
     text = time_to_solve.table(time_to_solve.analyse(runs, clocks, "base", 30, in_sb3_epochs=frozenset({"cheap"})))
     assert (
         "cheap vs base (in SB3 epochs, over seeds 1, 2, 3, 4, 5 with clocks: median SB3 epochs to 0.9 6.5 "
-        "against 10.0, 0 against 0 failed, mean success lower in 0): median SB3 epochs to 0.9 no more: yes"
+        "against 10.0, 0 against 0 failed, mean success (over SB3 epochs) lower in 0): median SB3 epochs to 0.9 "
+        "no more: yes"
     ) in text
     assert text.rstrip().endswith("-> may become the default")
+
+
+def test_in_sb3_epochs_only_finished_runs_pair():
+    runs = {
+        "base": {s: rows(solved_at(10, 30)) for s in range(1, 6)},
+        "cheap": {s: rows(solved_at(12, 30), epoch_s=5.0) for s in range(1, 6)},
+    }
+    clocks = {v: {s: 10.0 for s in range(1, 6)} for v in runs}
+    del clocks["cheap"][2]  # the variant's seed 2 has no clock; its seed 3 is still going
+    out = time_to_solve.analyse(runs, clocks, "base", 30, frozenset({("cheap", 3)}), in_sb3_epochs=frozenset({"cheap"}))
+    assert out["variants"]["cheap"]["paired"]["seeds"] == [1, 4, 5]
+
+
+def test_in_sb3_epochs_each_run_is_timed_by_its_own_clock_and_cut_at_its_solve():
+    # The variant's machine ran at half the speed (a clock of 20 s): its 30 s of wall are 1.5 SB3 epochs,
+    # over which it averaged .483 against the baseline's .30, so it is not lower. In raw wall seconds, or
+    # with one clock for both runs, it would be (.25 against .46).
+    runs = {
+        "base": {s: rows([0.3, 0.3, 0.3, 0.95], epoch_s=5.0) for s in range(1, 6)},
+        "cheap": {s: rows([0.0, 0.5, 0.95]) for s in range(1, 6)},
+    }
+    clocks = {"base": {s: 10.0 for s in range(1, 6)}, "cheap": {s: 20.0 for s in range(1, 6)}}
+    judged = time_to_solve.analyse(runs, clocks, "base", 30, in_sb3_epochs=frozenset({"cheap"}))["variants"]["cheap"]
+    assert judged["paired"]["pairs_with_lower_mean"] == 0
+    # A run that went on past its 0.9 (made elsewhere) is cut there: up to its 2 SB3 epochs it averaged
+    # .575 against .5; its later zeros (which would give .29) do not count.
+    runs = {
+        "base": {s: rows([0.5, 0.5, 0.5, 0.95]) for s in range(1, 6)},
+        "cheap": {s: rows([0.2, 0.95, 0.0, 0.0, 0.0]) for s in range(1, 6)},
+    }
+    clocks = {v: {s: 10.0 for s in range(1, 6)} for v in runs}
+    judged = time_to_solve.analyse(runs, clocks, "base", 30, in_sb3_epochs=frozenset({"cheap"}))["variants"]["cheap"]
+    assert judged["paired"]["pairs_with_lower_mean"] == 0
+
+
+@pytest.mark.parametrize("lower, passes", [(3, True), (4, False)])
+def test_in_sb3_epochs_mean_success_may_be_lower_in_three_pairs_and_a_tie_is_not_lower(lower, passes):
+    runs = {
+        "base": {s: rows([0.5, 0.95]) for s in range(1, 6)},  # the other pairs: the same curve, a tie
+        "cheap": {s: rows([0.4 if s <= lower else 0.5, 0.95]) for s in range(1, 6)},
+    }
+    clocks = {v: {s: 10.0 for s in range(1, 6)} for v in runs}
+    judged = time_to_solve.analyse(runs, clocks, "base", 30, in_sb3_epochs=frozenset({"cheap"}))["variants"]["cheap"]
+    assert judged["paired"]["pairs_with_lower_mean"] == lower
+    assert judged["protocol"]["checks"]["mean success (over SB3 epochs) lower in at most 3 pairs"] is passes

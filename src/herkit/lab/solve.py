@@ -27,12 +27,13 @@ counted as failing.
 
 A variant that changes what an epoch costs as well as what it learns from (fewer updates a cycle, a
 smaller batch) is judged in SB3 epochs instead, where the spec's ``[protocol]`` table names it
-(``in_sb3_epochs = [...]``): over the paired seeds both of whose runs have a clock, its median SB3 epochs
-to 0.9 is no more than the baseline's (a seed that never got there ranks after every seed that did);
-no more of its paired seeds fail; and its mean test success over the SB3 epochs both runs of a pair
-have (each test weighted by its epoch's length in SB3 epochs) is lower than its pair's in at most 3
-pairs. Such a variant trades epochs for cheaper ones, so its epoch checks would judge the trade, not
-the result: they are not applied to it.
+(``in_sb3_epochs = [...]``): over the paired seeds both of whose runs finished and have a clock (at
+least 5), its median SB3 epochs to 0.9 is no more than the baseline's (a seed that never got there
+ranks after every seed that did, so a median that falls on such a seed is later than any solve, and
+two such medians tie); no more of its paired seeds fail; and its mean test success over the SB3 epochs
+both runs of a pair have (each test weighted by its epoch's length in SB3 epochs, each run cut at its
+first 0.9) is lower than its pair's in at most 3 pairs. Such a variant trades epochs for cheaper ones,
+so the epoch checks would judge the trade, not the result: they are not applied to it.
 """
 
 from __future__ import annotations
@@ -93,6 +94,8 @@ def to_solve(curve: list[float], level: float = THRESHOLDS[-1]) -> list[float]:
 def mean_over_time(curve: list[float], times: list[float], until: float) -> float:
     """Mean test success over [0, ``until``], each test's success standing for its own epoch (the span
     since the previous test; the first from 0): the epoch mean where epochs are equally long."""
+    if until <= 0:  # no time at all (a run's wall clock starts before its first test): its first test
+        return curve[0] if curve else 0.0
     total, start = 0.0, 0.0
     for success, end in zip(curve, times):
         total += success * max(0.0, min(end, until) - start)
@@ -290,9 +293,9 @@ def judge_in_sb3_epochs(summary: dict[str, Any], base: dict[str, Any]) -> tuple[
         median_or_never([v["seeds"][s]["sb3_epochs_0.9"] for s in pairs]) if pairs else None for v in (summary, base)
     ]
     failed = [sum(v["seeds"][s]["epoch_0.9"] is None for s in pairs) for v in (summary, base)]
-    mine, theirs = medians
-    checks = {  # no pairs yet: nothing to compare, so no check passes; a median on a failure is no solve
-        "median SB3 epochs to 0.9 no more": bool(pairs) and mine is not None and (theirs is None or mine <= theirs),
+    mine, theirs = (math.inf if m is None else m for m in medians)  # a median on a failure: after every solve
+    checks = {  # no pairs yet: nothing to compare, so no check passes
+        "median SB3 epochs to 0.9 no more": bool(pairs) and mine <= theirs,
         "no more seeds failing 0.9": bool(pairs) and failed[0] <= failed[1],
         "mean success (over SB3 epochs) lower in at most 3 pairs": bool(pairs) and lower <= 3,
         "5 paired seeds with clocks": len(pairs) >= 5,
@@ -369,7 +372,8 @@ def table(result: dict[str, Any]) -> str:
             over = (
                 f"{median}, "
                 f"{paired['failed_0.9'][0]} against {paired['failed_0.9'][1]} failed, "
-                f"mean success lower in {paired['pairs_with_lower_mean']}"
+                f"mean success{' (over SB3 epochs)' if paired.get('unit') == 'sb3_epochs' else ''} "
+                f"lower in {paired['pairs_with_lower_mean']}"
                 if paired["seeds"]
                 else "no paired seeds"
             )
