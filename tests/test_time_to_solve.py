@@ -562,3 +562,27 @@ def test_in_sb3_epochs_mean_success_may_be_lower_in_three_pairs_and_a_tie_is_not
     judged = time_to_solve.analyse(runs, clocks, "base", 30, in_sb3_epochs=frozenset({"cheap"}))["variants"]["cheap"]
     assert judged["paired"]["pairs_with_lower_mean"] == lower
     assert judged["protocol"]["checks"]["mean success (over SB3 epochs) lower in at most 3 pairs"] is passes
+
+
+def test_the_sb3_epochs_to_0_9_split_into_stepping_updates_and_the_rest():
+    def timed(curve, env_s, learner_s, epoch_s=10.0):
+        return [{**row, "time/env_s": env_s, "time/learner_s": learner_s} for row in rows(curve, epoch_s)]
+
+    runs = {
+        "base": {
+            1: timed([0.2, 0.95, 0.99], 4.0, 5.0),  # cut at epoch 2: 8 s stepping, 10 s updating, 2 s the rest
+            2: timed([0.2, 0.2, 0.95], 2.0, 6.0),  # 6, 18, 6
+            3: timed([0.2, 0.2], 1.0, 1.0),  # never got there: not counted
+            4: rows([0.95]),  # no timers (a run made elsewhere): not counted
+        }
+    }
+    clocks = {"base": {1: 2.0, 2: 2.0, 3: 2.0, 4: 2.0}}
+    base = time_to_solve.analyse(runs, clocks, "base", 30)["variants"]["base"]
+    assert base["seeds"][1]["phases_sb3_epochs_0.9"] == {"env stepping": 4.0, "updates": 5.0, "the rest": 1.0}
+    assert base["seeds"][2]["phases_sb3_epochs_0.9"] == {"env stepping": 3.0, "updates": 9.0, "the rest": 3.0}
+    assert base["seeds"][3]["phases_sb3_epochs_0.9"] is None and base["seeds"][4]["phases_sb3_epochs_0.9"] is None
+    assert base["median_phases_sb3_epochs_0.9"] == {"env stepping": 3.5, "updates": 7.0, "the rest": 2.0}
+    text = time_to_solve.table(time_to_solve.analyse(runs, clocks, "base", 30))
+    assert "- base: env stepping 3.5, updates 7.0, the rest 2.0" in text
+    untimed = time_to_solve.analyse(runs, {}, "base", 30)["variants"]["base"]  # no clock, no split
+    assert untimed["median_phases_sb3_epochs_0.9"] is None

@@ -105,6 +105,23 @@ def mean_over_time(curve: list[float], times: list[float], until: float) -> floa
     return total / until
 
 
+# Where a run's time to 0.9 went: progress.csv's per-epoch timers (herkit's Trainer), and the rest of
+# the wall time (policy calls, HER sampling, tests, checkpoints, logging). With overlapped rollouts
+# the envs step beside the updates, and time/env_s holds only what the loop spent on them itself.
+PHASES = ("env stepping", "updates", "the rest")
+PHASE_COLUMNS = ("time/env_s", "time/learner_s")
+
+
+def phases(rows: list[dict[str, float]], clock: float | None) -> dict[str, float] | None:
+    """The SB3 epochs that ``rows`` (a run up to and with its first epoch at 0.9) spent stepping the envs
+    (time/env_s), in the updates (time/learner_s) and in the rest of the wall time; None where there are
+    no rows (it never got there) or no clock, or progress.csv lacks the timers (a run made elsewhere)."""
+    if not rows or not clock or any(math.isnan(row.get(k, math.nan)) for row in rows for k in PHASE_COLUMNS):
+        return None
+    env, learner = (sum(row[k] for row in rows) for k in PHASE_COLUMNS)
+    return dict(zip(PHASES, (env / clock, learner / clock, (rows[-1]["wall_s"] - env - learner) / clock)))
+
+
 def ranked_medians(groups: list[list[int | None]], budget: int) -> tuple[list[float | None], int]:
     """Median epoch to solve of each group of seeds, compared with each other: a seed that never solved
     (None) ranks after every seed of the groups that did and after the budget (a run made elsewhere may
@@ -205,6 +222,8 @@ def analyse(
                 entry[f"wall_{level}_s"] = float(row["wall_s"]) if row else None
                 entry[f"env_steps_{level}"] = float(row["env_steps"]) if row and "env_steps" in row else None
                 entry[f"sb3_epochs_{level}"] = row["wall_s"] / clock if row and clock else None
+            solved = next((i + 1 for i, row in enumerate(rows) if row["test/success_rate"] >= THRESHOLDS[-1]), 0)
+            entry["phases_sb3_epochs_0.9"] = phases(rows[:solved], clock)
             per_seed[seed] = entry
         summary: dict[str, Any] = {"seeds": per_seed}
         for level in THRESHOLDS:
@@ -214,6 +233,10 @@ def analyse(
                 summary[f"range_{key}"] = [min(values), max(values)] if values else None
             summary[f"failed_{level}"] = sum(e[f"epoch_{level}"] is None and e["finished"] for e in per_seed.values())
         summary["unfinished"] = sorted(seed for seed, e in per_seed.items() if not e["finished"])
+        split = [e["phases_sb3_epochs_0.9"] for e in per_seed.values() if e["phases_sb3_epochs_0.9"]]
+        summary["median_phases_sb3_epochs_0.9"] = (
+            {phase: statistics.median(p[phase] for p in split) for phase in PHASES} if split else None
+        )
         # Over the variant's own seeds, for the table; the verdict compares the paired seeds' (below).
         counted = [e["epoch_0.9"] for e in per_seed.values() if e["finished"] or e["epoch_0.9"] is not None]
         (summary["median_epoch_0.9_with_failures"],), summary["never_ranked_as"] = ranked_medians([counted], budget)
@@ -353,6 +376,12 @@ def table(result: dict[str, Any]) -> str:
             f"{median_cell(summary, 'wall_0.9_s', lambda x: fmt(x / 60 if x is not None else None, '.1f'))} | "
             f"{median_cell(summary, 'sb3_epochs_0.9', lambda x: fmt(x, '.1f'))} | | |"
         )
+    split = {v: m["median_phases_sb3_epochs_0.9"] for v, m in result["variants"].items()}
+    if any(split.values()):
+        lines.append("\nWhere the SB3 epochs to 0.9 went (medians over the seeds that got there with a clock):")
+        for variant, median in split.items():
+            if median:
+                lines.append(f"- {variant}: " + ", ".join(f"{phase} {median[phase]:.1f}" for phase in PHASES))
     for variant, summary in result["variants"].items():
         if "protocol" in summary:
             checks = ", ".join(f"{k}: {'yes' if v else 'NO'}" for k, v in summary["protocol"]["checks"].items())
