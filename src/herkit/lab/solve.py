@@ -122,6 +122,12 @@ def phases(rows: list[dict[str, float]], clock: float | None) -> dict[str, float
     return dict(zip(PHASES, (env / clock, learner / clock, (rows[-1]["wall_s"] - env - learner) / clock)))
 
 
+def differences(mine: dict[str, Any], theirs: dict[str, Any]) -> dict[str, float | None]:
+    """A pair's per-seed differences (variant minus baseline), None where either run lacks the measure."""
+    keys = ("epoch_0.5", "epoch_0.9", "wall_0.9_s", "sb3_epochs_0.9")
+    return {k: mine[k] - theirs[k] if mine[k] is not None and theirs[k] is not None else None for k in keys}
+
+
 def ranked_medians(groups: list[list[int | None]], budget: int) -> tuple[list[float | None], int]:
     """Median epoch to solve of each group of seeds, compared with each other: a seed that never solved
     (None) ranks after every seed of the groups that did and after the budget (a run made elsewhere may
@@ -222,8 +228,8 @@ def analyse(
                 entry[f"wall_{level}_s"] = float(row["wall_s"]) if row else None
                 entry[f"env_steps_{level}"] = float(row["env_steps"]) if row and "env_steps" in row else None
                 entry[f"sb3_epochs_{level}"] = row["wall_s"] / clock if row and clock else None
-            solved = next((i + 1 for i, row in enumerate(rows) if row["test/success_rate"] >= THRESHOLDS[-1]), 0)
-            entry["phases_sb3_epochs_0.9"] = phases(rows[:solved], clock)
+            solved = rows[: len(to_solve(entry["curve"]))] if entry["epoch_0.9"] is not None else []
+            entry["phases_sb3_epochs_0.9"] = phases(solved, clock)
             per_seed[seed] = entry
         summary: dict[str, Any] = {"seeds": per_seed}
         for level in THRESHOLDS:
@@ -258,10 +264,7 @@ def analyse(
             mine_curve, their_curve = to_solve(a["curve"]), to_solve(b["curve"])
             n = min(len(mine_curve), len(their_curve))
             lower += statistics.fmean(mine_curve[:n]) < statistics.fmean(their_curve[:n])
-            diffs[seed] = {
-                key: a[key] - b[key] if a[key] is not None and b[key] is not None else None
-                for key in ("epoch_0.5", "epoch_0.9", "wall_0.9_s", "sb3_epochs_0.9")
-            }
+            diffs[seed] = differences(a, b)
         (mine, theirs), never = ranked_medians(
             [[v["seeds"][s]["epoch_0.9"] for s in pairs] for v in (summary, base)], budget
         )
@@ -308,10 +311,7 @@ def judge_in_sb3_epochs(summary: dict[str, Any], base: dict[str, Any]) -> tuple[
         until = min(times[len(curve) - 1] for curve, times in cut)
         own_mean, their_mean = (mean_over_time(curve, times, until) for curve, times in cut)
         lower += own_mean < their_mean
-        diffs[seed] = {
-            key: a[key] - b[key] if a[key] is not None and b[key] is not None else None
-            for key in ("epoch_0.5", "epoch_0.9", "wall_0.9_s", "sb3_epochs_0.9")
-        }
+        diffs[seed] = differences(a, b)
     medians = [
         median_or_never([v["seeds"][s]["sb3_epochs_0.9"] for s in pairs]) if pairs else None for v in (summary, base)
     ]
