@@ -1,0 +1,129 @@
+"""How fast a rollout's envs step: in the learner's process against split over env processes.
+
+    python benchmarks/rollout_bench.py           # FetchPickAndPlace-v4, 4 envs, 0 / 2 / 4 processes
+    python benchmarks/rollout_bench.py --env FetchPush-v4 --processes 0 2 --json docs/benchmarks/rollout.json
+
+Steps ``--envs`` envs (a 4-worker run's rollout) through whole episodes of seeded random actions, as
+``run_episodes`` does in training, with the envs in this process (``--rollout-processes 0``) or split
+over N worker processes, the contenders alternating round by round (the machine is noisy). Every
+contender must return the same episodes, bit for bit (the rollouts are the same data either way); the
+table gives env steps a second, the seconds 20,000 steps (one epoch of the fast preset's 4 workers)
+take, and each contender's time against the envs in this process. The parent's policy call is a
+random draw here, so a real policy adds the same time to every contender. Prints a table and writes
+JSON.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+
+from herkit.core.envs import env_spec, make_env
+from herkit.runtime.rollout import EnvPool, run_episodes
+
+
+def episodes_digest(episodes: dict[str, np.ndarray]) -> str:
+    digest = hashlib.sha256()
+    for key in sorted(episodes):
+        digest.update(np.ascontiguousarray(episodes[key]).tobytes())
+    return digest.hexdigest()[:16]
+
+
+def time_rounds(pool: EnvPool, env_id: str, rounds: int, seed: int) -> tuple[float, int, str]:
+    """Seconds for ``rounds`` batches of episodes, env steps taken, and the episodes' digest."""
+    env = make_env(env_id)
+    spec = env_spec(env, env_id)
+    env.close()
+    rng = np.random.default_rng(seed)
+
+    def act(obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        return rng.uniform(-1.0, 1.0, size=(obs.shape[0], spec.action_dim)).astype(np.float32)
+
+    digest, steps = hashlib.sha256(), 0
+    start = time.perf_counter()
+    for r in range(rounds):
+        seeds = np.arange(pool.n_envs) + seed * 1000 + r * pool.n_envs
+        batch = run_episodes(pool, spec, act, seeds)
+        steps += int(batch.episodes["lengths"].sum())
+        digest.update(episodes_digest(batch.episodes).encode())
+    return time.perf_counter() - start, steps, digest.hexdigest()[:16]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env", default="FetchPickAndPlace-v4")
+    parser.add_argument("--envs", type=int, default=4, help="envs stepped in lock-step (a 4-worker run's rollout)")
+    parser.add_argument("--processes", type=int, nargs="+", default=[0, 2, 4], help="0 = this process")
+    parser.add_argument("--rounds", type=int, default=20, help="batches of episodes per timing (each --envs episodes)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--json", type=Path, help="write the results here")
+    args = parser.parse_args()
+
+    pools = {p: EnvPool(args.env, args.envs, processes=p) for p in args.processes}
+    times: dict[int, list[float]] = {p: [] for p in args.processes}
+    steps_done: dict[int, int] = {}
+    try:
+        for _ in range(2):  # warm-up: imports, first resets
+            for pool in pools.values():
+                time_rounds(pool, args.env, 1, seed=0)
+        for repeat in range(args.repeats):
+            digests = {}
+            for p, pool in pools.items():
+                seconds, steps_done[p], digests[p] = time_rounds(pool, args.env, args.rounds, seed=repeat + 1)
+                times[p].append(seconds)
+            if len(set(digests.values())) != 1:
+                raise SystemExit(f"error: the contenders returned different episodes: {digests}")
+    finally:
+        for pool in pools.values():
+            pool.close()
+
+    base = statistics.median(times[args.processes[0]])
+    rows = []
+    for p in args.processes:
+        median = statistics.median(times[p])
+        rate = steps_done[p] / median
+        rows.append(
+            {
+                "processes": p,
+                "seconds": [round(s, 3) for s in times[p]],
+                "median_s": round(median, 3),
+                "env_steps": steps_done[p],
+                "steps_per_s": round(rate, 1),
+                "s_per_20k_steps": round(20_000 / rate, 2),
+                "time_vs_first": round(median / base, 3),
+            }
+        )
+    print(
+        f"{args.env}, {args.envs} envs, {args.rounds} rounds of episodes a timing, {args.repeats} repeats, "
+        f"{os.cpu_count()} CPUs; the same episodes in every contender"
+    )
+    print("| rollout processes | env steps/s | s per 20,000 steps | time / processes " + f"{args.processes[0]} |")
+    print("|---|---|---|---|")
+    for row in rows:
+        name = "0 (this process)" if row["processes"] == 0 else str(row["processes"])
+        print(f"| {name} | {row['steps_per_s']:,.0f} | {row['s_per_20k_steps']} | {row['time_vs_first']:.2f} |")
+    result = {
+        "env": args.env,
+        "envs": args.envs,
+        "rounds": args.rounds,
+        "repeats": args.repeats,
+        "cpus": os.cpu_count(),
+        "same_episodes": True,
+        "rows": rows,
+    }
+    out = args.json or Path(__file__).parent / "results" / "rollout.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
