@@ -52,6 +52,24 @@ def test_update_bench_times_every_learner_with_multi_step_windows(tmp_path):
     assert shares[("td3", 1)]["quantile_loss"] == 0 < shares[("tqc", 1)]["quantile_loss"]
 
 
+def test_rollout_bench_steps_the_same_episodes_in_every_process_split(tmp_path):
+    """The benchmark exits with an error when a split over processes changes an episode (a wrong
+    concatenation order, a seed sent to the wrong env), so a run that writes its table passed that check."""
+    out = tmp_path / "r.json"
+    argv = ["--env", "FetchReach-v4", "--envs", "3", "--processes", "0", "1", "2", "--rounds", "2", "--repeats", "1"]
+    subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "rollout_bench.py"), *argv, "--json", str(out)],
+        check=True,
+        capture_output=True,
+    )
+    result = json.loads(out.read_text())
+    assert result["same_episodes"] is True
+    assert [r["processes"] for r in result["rows"]] == [0, 1, 2]
+    assert all(r["env_steps"] == 3 * 50 * 2 for r in result["rows"])  # 3 envs, 2 rounds of 50-step episodes
+    assert result["rows"][0]["time_vs_first"] == 1.0
+    assert all(r["s_per_20k_steps"] == pytest.approx(20_000 / r["steps_per_s"], rel=1e-2) for r in result["rows"])
+
+
 SHELL_PROGRAMS = sorted([*ROOT.glob("benchmarks/*.sh"), *ROOT.glob("scripts/*.sh")])
 
 
