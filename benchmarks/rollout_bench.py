@@ -1,16 +1,16 @@
 """How fast a rollout's envs step: in the learner's process against split over env processes.
 
-    python benchmarks/rollout_bench.py           # FetchPickAndPlace-v4, 4 envs, 0 / 2 / 4 processes
-    python benchmarks/rollout_bench.py --env FetchPush-v4 --processes 0 2 --json docs/benchmarks/rollout.json
+    python benchmarks/rollout_bench.py           # FetchPickAndPlace-v4: 4, 8, 16 envs x 0 / 2 / 4 processes
+    python benchmarks/rollout_bench.py --env FetchPush-v4 --envs 8 --processes 0 2 --json docs/benchmarks/rollout.json
 
-Steps ``--envs`` envs (a 4-worker run's rollout) through whole episodes of seeded random actions, as
-``run_episodes`` does in training, with the envs in this process (``--rollout-processes 0``) or split
-over N worker processes, the contenders alternating round by round (the machine is noisy). Every
-contender must return the same episodes, bit for bit (the rollouts are the same data either way); the
-table gives env steps a second, the seconds 20,000 steps (one epoch of the fast preset's 4 workers)
-take, and each contender's time against the envs in this process. The parent's policy call is a
-random draw here, so a real policy adds the same time to every contender. Prints a table and writes
-JSON.
+For each count in ``--envs`` (8 is a 4-worker run's rollout: 4 workers x 2 episodes a cycle), steps
+that many envs through whole episodes of seeded random actions, as ``run_episodes`` does in training,
+with the envs in this process (``--rollout-processes 0``) or split over N worker processes, the
+contenders alternating (the machine is noisy). Every contender must return the same episodes, bit for
+bit (the rollouts are the same data either way). The table gives env steps a second, the seconds
+20,000 steps (one epoch of 4 workers) take, and each contender's time against the first (the envs in
+this process). The parent's policy call is a random draw here, so a real policy adds the same time to
+every contender. Prints a table and writes JSON.
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import os
 import statistics
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -56,41 +57,34 @@ def time_rounds(pool: EnvPool, env_id: str, rounds: int, seed: int) -> tuple[flo
     return time.perf_counter() - start, steps, digest.hexdigest()[:16]
 
 
-def main() -> int:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--env", default="FetchPickAndPlace-v4")
-    parser.add_argument("--envs", type=int, default=4, help="envs stepped in lock-step (a 4-worker run's rollout)")
-    parser.add_argument("--processes", type=int, nargs="+", default=[0, 2, 4], help="0 = this process")
-    parser.add_argument("--rounds", type=int, default=20, help="batches of episodes per timing (each --envs episodes)")
-    parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--json", type=Path, help="write the results here")
-    args = parser.parse_args()
-
-    pools = {p: EnvPool(args.env, args.envs, processes=p) for p in args.processes}
-    times: dict[int, list[float]] = {p: [] for p in args.processes}
+def time_envs(env_id: str, n_envs: int, processes: list[int], steps: int, repeats: int) -> list[dict[str, Any]]:
+    """One table's rows: ``n_envs`` envs under each process count, ~``steps`` env steps a timing."""
+    rounds = max(1, steps // (n_envs * 50))
+    pools = {p: EnvPool(env_id, n_envs, processes=p) for p in processes}
+    times: dict[int, list[float]] = {p: [] for p in processes}
     steps_done: dict[int, int] = {}
     try:
         for _ in range(2):  # warm-up: imports, first resets
             for pool in pools.values():
-                time_rounds(pool, args.env, 1, seed=0)
-        for repeat in range(args.repeats):
+                time_rounds(pool, env_id, 1, seed=0)
+        for repeat in range(repeats):
             digests = {}
             for p, pool in pools.items():
-                seconds, steps_done[p], digests[p] = time_rounds(pool, args.env, args.rounds, seed=repeat + 1)
+                seconds, steps_done[p], digests[p] = time_rounds(pool, env_id, rounds, seed=repeat + 1)
                 times[p].append(seconds)
             if len(set(digests.values())) != 1:
                 raise SystemExit(f"error: the contenders returned different episodes: {digests}")
     finally:
         for pool in pools.values():
             pool.close()
-
-    base = statistics.median(times[args.processes[0]])
+    base = statistics.median(times[processes[0]])
     rows = []
-    for p in args.processes:
+    for p in processes:
         median = statistics.median(times[p])
         rate = steps_done[p] / median
         rows.append(
             {
+                "envs": n_envs,
                 "processes": p,
                 "seconds": [round(s, 3) for s in times[p]],
                 "median_s": round(median, 3),
@@ -100,19 +94,39 @@ def main() -> int:
                 "time_vs_first": round(median / base, 3),
             }
         )
-    print(
-        f"{args.env}, {args.envs} envs, {args.rounds} rounds of episodes a timing, {args.repeats} repeats, "
-        f"{os.cpu_count()} CPUs; the same episodes in every contender"
+    return rows
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--env", default="FetchPickAndPlace-v4")
+    parser.add_argument(
+        "--envs",
+        type=int,
+        nargs="+",
+        default=[4, 8, 16],
+        help="envs stepped in lock-step, one table each (4 workers x 2 rollouts, the preset's and the paper's: 8)",
     )
-    print("| rollout processes | env steps/s | s per 20,000 steps | time / processes " + f"{args.processes[0]} |")
-    print("|---|---|---|---|")
+    parser.add_argument("--processes", type=int, nargs="+", default=[0, 2, 4], help="0 = this process")
+    parser.add_argument("--steps", type=int, default=4000, help="env steps a timing (whole rounds of episodes)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--json", type=Path, help="write the results here")
+    args = parser.parse_args()
+
+    rows = [row for n in args.envs for row in time_envs(args.env, n, args.processes, args.steps, args.repeats)]
+    print(
+        f"{args.env}, ~{args.steps} env steps a timing, {args.repeats} repeats, {os.cpu_count()} CPUs; "
+        "the same episodes in every contender"
+    )
+    print(f"| envs | rollout processes | env steps/s | s per 20,000 steps | time / processes {args.processes[0]} |")
+    print("|---|---|---|---|---|")
     for row in rows:
         name = "0 (this process)" if row["processes"] == 0 else str(row["processes"])
-        print(f"| {name} | {row['steps_per_s']:,.0f} | {row['s_per_20k_steps']} | {row['time_vs_first']:.2f} |")
+        line = f"| {row['envs']} | {name} | {row['steps_per_s']:,.0f} | {row['s_per_20k_steps']} |"
+        print(f"{line} {row['time_vs_first']:.2f} |")
     result = {
         "env": args.env,
-        "envs": args.envs,
-        "rounds": args.rounds,
+        "steps_per_timing": args.steps,
         "repeats": args.repeats,
         "cpus": os.cpu_count(),
         "same_episodes": True,

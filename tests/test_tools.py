@@ -56,7 +56,21 @@ def test_rollout_bench_steps_the_same_episodes_in_every_process_split(tmp_path):
     """The benchmark exits with an error when a split over processes changes an episode (a wrong
     concatenation order, a seed sent to the wrong env), so a run that writes its table passed that check."""
     out = tmp_path / "r.json"
-    argv = ["--env", "FetchReach-v4", "--envs", "3", "--processes", "0", "1", "2", "--rounds", "2", "--repeats", "1"]
+    argv = [
+        "--env",
+        "FetchReach-v4",
+        "--envs",
+        "3",
+        "2",
+        "--processes",
+        "0",
+        "1",
+        "2",
+        "--steps",
+        "300",
+        "--repeats",
+        "1",
+    ]
     subprocess.run(
         [sys.executable, str(ROOT / "benchmarks" / "rollout_bench.py"), *argv, "--json", str(out)],
         check=True,
@@ -64,9 +78,10 @@ def test_rollout_bench_steps_the_same_episodes_in_every_process_split(tmp_path):
     )
     result = json.loads(out.read_text())
     assert result["same_episodes"] is True
-    assert [r["processes"] for r in result["rows"]] == [0, 1, 2]
-    assert all(r["env_steps"] == 3 * 50 * 2 for r in result["rows"])  # 3 envs, 2 rounds of 50-step episodes
-    assert result["rows"][0]["time_vs_first"] == 1.0
+    assert [(r["envs"], r["processes"]) for r in result["rows"]] == [(3, 0), (3, 1), (3, 2), (2, 0), (2, 1), (2, 2)]
+    # 300 steps a timing: 2 rounds of 3 envs' 50-step episodes, 3 rounds of 2 envs'
+    assert all(r["env_steps"] == 300 for r in result["rows"])
+    assert result["rows"][0]["time_vs_first"] == result["rows"][3]["time_vs_first"] == 1.0
     assert all(r["s_per_20k_steps"] == pytest.approx(20_000 / r["steps_per_s"], rel=1e-2) for r in result["rows"])
 
 
