@@ -172,10 +172,18 @@ def test_policy_acts_on_one_thread_with_the_same_result():
 def test_env_processes_default_follows_the_cores():
     from herkit.runtime.rollout import default_rollout_processes as env_processes
 
-    assert env_processes(None, 4, False, cores=2) == 0  # scarce cores: step in the learner's process
-    assert env_processes(None, 2, False, cores=2) == 0
-    assert env_processes(None, 4, False, cores=16) == 4
-    assert env_processes(None, 1, False, cores=16) == 0  # one worker gains nothing from a pipe
-    assert env_processes(None, 4, True, cores=2) == 1  # overlap: the learner keeps a core
-    assert env_processes(None, 4, True, cores=16) == 4
-    assert env_processes(3, 4, False, cores=2) == 3
+    # scarce cores: the envs split over them only with at least 4 envs a process
+    assert env_processes(None, 4, False, cores=2, envs=8) == 2  # a 4-worker Fetch run on 2 cores
+    assert env_processes(None, 4, False, cores=2, envs=16) == 2
+    assert env_processes(None, 4, False, cores=2, envs=7) == 0  # 3 and 4 envs a process: the learner's own
+    assert env_processes(None, 2, False, cores=2, envs=4) == 0
+    assert env_processes(None, 8, False, cores=4, envs=16) == 4
+    assert env_processes(None, 8, False, cores=4, envs=12) == 3
+    assert env_processes(None, 1, False, cores=2, envs=8) == 2  # one worker with many envs splits too
+    assert env_processes(None, 1, False, cores=1, envs=8) == 0  # one core: nothing to split over
+    assert env_processes(None, 4, False, cores=16, envs=8) == 4  # spare cores: one process per worker
+    assert env_processes(None, 1, False, cores=16, envs=2) == 0  # one worker, few envs: nothing gains from a pipe
+    assert env_processes(None, 4, True, cores=2, envs=8) == 1  # overlap: the learner keeps a core
+    assert env_processes(None, 4, True, cores=16, envs=8) == 4
+    assert env_processes(3, 4, False, cores=2, envs=8) == 3
+    assert env_processes(0, 4, False, cores=2, envs=8) == 0

@@ -359,7 +359,8 @@ class TrainConfig:
     rollout_processes: int | None = _f(
         None,
         "processes the rollout envs step in; 0 = the learner's process (same data either way). Default: one per "
-        "worker with several workers and more cores than workers, else 0; with overlap_rollouts, one per worker "
+        "worker with several workers and more cores than workers; else the envs split over the cores where each "
+        "process gets 4 or more (4 workers' 8 envs on 2 cores: 2), else 0; with overlap_rollouts, one per worker "
         "up to cores - 1",
         range=NON_NEGATIVE,
         resumable=True,

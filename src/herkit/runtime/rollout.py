@@ -310,18 +310,29 @@ class EnvPool:
         self.close()
 
 
-def default_rollout_processes(setting: int | None, workers: int, overlap: bool, cores: int) -> int:
-    """How many processes step the rollout envs: ``setting`` if given; with overlap (which needs
-    them) one per worker up to the cores the learner leaves free; else one per worker when there
-    are several and the cores outnumber them, else 0 (the learner's own).
-    Where cores are scarce the pipe round trips cost more than stepping in parallel gains
-    (docs/performance.md). Without overlap the episodes are the same either way.
+# Where cores are scarce, the envs split over them only when each process gets this many: a pipe
+# round trip with a step's data costs ~0.2 ms here, and on 2 cores 4 envs split in two stepped 1.14x
+# slower than in one process, 8 envs 0.84-0.87x and 16 0.71x (benchmarks/rollout_bench.py).
+MIN_ENVS_PER_PROCESS = 4
+
+
+def default_rollout_processes(setting: int | None, workers: int, overlap: bool, cores: int, envs: int) -> int:
+    """How many processes step the ``envs`` rollout envs: ``setting`` if given; with overlap (which
+    needs them) one per worker up to the cores the learner leaves free; else one per worker when there
+    are several and the cores outnumber them. Where cores are scarce (no more than the workers), the
+    envs split over the cores when each process gets at least MIN_ENVS_PER_PROCESS of them (a 4-worker
+    Fetch run's 8 envs on 2 cores: 2 processes), else 0 (the learner's own): with fewer envs a process
+    the pipe round trips cost more than stepping in parallel gains (docs/performance.md). The episodes
+    are the same either way.
     """
     if setting is not None:
         return setting
     if overlap:  # the learner keeps a core; the workers share the others
         return min(workers, max(1, cores - 1))
-    return workers if 1 < workers < cores else 0
+    if 1 < workers < cores:
+        return workers
+    split = min(cores, envs // MIN_ENVS_PER_PROCESS)
+    return split if split > 1 else 0
 
 
 def run_episodes(

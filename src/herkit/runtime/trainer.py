@@ -301,11 +301,14 @@ class Trainer:
             write_progress(self.paths.progress, self.progress.rows)  # drop rows past the checkpoint
         purge = self.progress.epoch + 1 if self.progress.epoch else None
         tb = TensorBoard(self.paths.tensorboard if main else None, purge_step=purge)
-        processes = default_rollout_processes(t.rollout_processes, self.local_workers, t.overlap_rollouts, self.cores)
+        envs = self.local_workers * t.rollouts_per_worker
+        processes = default_rollout_processes(
+            t.rollout_processes, self.local_workers, t.overlap_rollouts, self.cores, envs
+        )
         try:
             with EnvPool(
                 self.spec.env_id,
-                self.local_workers * t.rollouts_per_worker,
+                envs,
                 processes=processes,
                 fast_obs=self.config.env.fetch_fast_obs,
                 kwargs=self.spec.env_kwargs,
