@@ -8,8 +8,9 @@ that many envs through whole episodes of seeded random actions, as ``run_episode
 with the envs in this process (``--rollout-processes 0``) or split over N worker processes, the
 contenders alternating (the machine is noisy). Every contender must return the same episodes, bit for
 bit (the rollouts are the same data either way). The table gives env steps a second, the seconds
-20,000 steps (one epoch of 4 workers) take, and each contender's time against the first (the envs in
-this process). The parent's policy call is a random draw here, so a real policy adds the same time to
+20,000 steps (one epoch of 4 workers) take, each contender's time against the first (the envs in
+this process), and what a step costs when no env steps (all inactive): the pipe round trip with a
+step's data. The parent's policy call is a random draw here, so a real policy adds the same time to
 every contender. Prints a table and writes JSON.
 """
 
@@ -57,6 +58,19 @@ def time_rounds(pool: EnvPool, env_id: str, rounds: int, seed: int) -> tuple[flo
     return time.perf_counter() - start, steps, digest.hexdigest()[:16]
 
 
+def idle_step_us(pool: EnvPool, action_dim: int, n: int = 300) -> float:
+    """Microseconds a step takes when no env steps (every env inactive): in the learner's process the
+    stacking of the last results, across processes that plus the pipe round trip with a step's data."""
+    pool.reset(np.arange(pool.n_envs))
+    actions = np.zeros((pool.n_envs, action_dim), np.float32)
+    pool.step(actions)  # every env's last step, which the inactive steps repeat
+    idle = np.zeros(pool.n_envs, bool)
+    start = time.perf_counter()
+    for _ in range(n):
+        pool.step(actions, idle)
+    return (time.perf_counter() - start) / n * 1e6
+
+
 def time_envs(env_id: str, n_envs: int, processes: list[int], steps: int, repeats: int) -> list[dict[str, Any]]:
     """One table's rows: ``n_envs`` envs under each process count, ~``steps`` env steps a timing."""
     rounds = max(1, steps // (n_envs * 50))
@@ -74,6 +88,10 @@ def time_envs(env_id: str, n_envs: int, processes: list[int], steps: int, repeat
                 times[p].append(seconds)
             if len(set(digests.values())) != 1:
                 raise SystemExit(f"error: the contenders returned different episodes: {digests}")
+        env = make_env(env_id)
+        action_dim = env_spec(env, env_id).action_dim
+        env.close()
+        idle = {p: idle_step_us(pool, action_dim) for p, pool in pools.items()}
     finally:
         for pool in pools.values():
             pool.close()
@@ -92,6 +110,7 @@ def time_envs(env_id: str, n_envs: int, processes: list[int], steps: int, repeat
                 "steps_per_s": round(rate, 1),
                 "s_per_20k_steps": round(20_000 / rate, 2),
                 "time_vs_first": round(median / base, 3),
+                "idle_step_us": round(idle[p], 1),
             }
         )
     return rows
@@ -118,12 +137,13 @@ def main() -> int:
         f"{args.env}, ~{args.steps} env steps a timing, {args.repeats} repeats, {os.cpu_count()} CPUs; "
         "the same episodes in every contender"
     )
-    print(f"| envs | rollout processes | env steps/s | s per 20,000 steps | time / processes {args.processes[0]} |")
-    print("|---|---|---|---|---|")
+    head = f"| envs | rollout processes | env steps/s | s per 20,000 steps | time / processes {args.processes[0]} |"
+    print(f"{head} a step with no env stepped (us) |")
+    print("|---|---|---|---|---|---|")
     for row in rows:
         name = "0 (this process)" if row["processes"] == 0 else str(row["processes"])
         line = f"| {row['envs']} | {name} | {row['steps_per_s']:,.0f} | {row['s_per_20k_steps']} |"
-        print(f"{line} {row['time_vs_first']:.2f} |")
+        print(f"{line} {row['time_vs_first']:.2f} | {row['idle_step_us']:.0f} |")
     result = {
         "env": args.env,
         "steps_per_timing": args.steps,

@@ -83,6 +83,7 @@ def test_rollout_bench_steps_the_same_episodes_in_every_process_split(tmp_path):
     assert all(r["env_steps"] == 300 for r in result["rows"])
     assert result["rows"][0]["time_vs_first"] == result["rows"][3]["time_vs_first"] == 1.0
     assert all(r["s_per_20k_steps"] == pytest.approx(20_000 / r["steps_per_s"], rel=1e-2) for r in result["rows"])
+    assert all(r["idle_step_us"] > 0 for r in result["rows"])
 
 
 SHELL_PROGRAMS = sorted([*ROOT.glob("benchmarks/*.sh"), *ROOT.glob("scripts/*.sh")])
