@@ -54,7 +54,7 @@ def time_rounds(pool: EnvPool, env_id: str, rounds: int, seed: int) -> tuple[flo
         seeds = np.arange(pool.n_envs) + seed * 1000 + r * pool.n_envs
         batch = run_episodes(pool, spec, act, seeds)
         steps += int(batch.episodes["lengths"].sum())
-        digest.update(episodes_digest(batch.episodes).encode())
+        digest.update(episodes_digest({**batch.episodes, "success": batch.success, "returns": batch.returns}).encode())
     return time.perf_counter() - start, steps, digest.hexdigest()[:16]
 
 
@@ -76,6 +76,10 @@ def time_envs(env_id: str, n_envs: int, processes: list[int], steps: int, repeat
     rounds = max(1, steps // (n_envs * 50))
     pools = {p: EnvPool(env_id, n_envs, processes=p) for p in processes}
     times: dict[int, list[float]] = {p: [] for p in processes}
+    idle: dict[int, list[float]] = {p: [] for p in processes}
+    env = make_env(env_id)
+    action_dim = env_spec(env, env_id).action_dim
+    env.close()
     steps_done: dict[int, int] = {}
     try:
         for _ in range(2):  # warm-up: imports, first resets
@@ -86,12 +90,9 @@ def time_envs(env_id: str, n_envs: int, processes: list[int], steps: int, repeat
             for p, pool in pools.items():
                 seconds, steps_done[p], digests[p] = time_rounds(pool, env_id, rounds, seed=repeat + 1)
                 times[p].append(seconds)
+                idle[p].append(idle_step_us(pool, action_dim))
             if len(set(digests.values())) != 1:
                 raise SystemExit(f"error: the contenders returned different episodes: {digests}")
-        env = make_env(env_id)
-        action_dim = env_spec(env, env_id).action_dim
-        env.close()
-        idle = {p: idle_step_us(pool, action_dim) for p, pool in pools.items()}
     finally:
         for pool in pools.values():
             pool.close()
@@ -110,7 +111,7 @@ def time_envs(env_id: str, n_envs: int, processes: list[int], steps: int, repeat
                 "steps_per_s": round(rate, 1),
                 "s_per_20k_steps": round(20_000 / rate, 2),
                 "time_vs_first": round(median / base, 3),
-                "idle_step_us": round(idle[p], 1),
+                "idle_step_us": round(statistics.median(idle[p]), 1),
             }
         )
     return rows

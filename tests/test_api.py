@@ -112,6 +112,22 @@ def test_an_env_factory_nobody_registered_trains_and_its_name_resumes_in_a_new_p
         herkit.train(lambda: make_point_goal(), epochs=0, out=tmp_path / "lambda", **TINY)
 
 
+def notebook_point_goal():
+    """An env factory as a notebook defines it: its module is __main__, which a spawned process lacks."""
+    return make_point_goal()
+
+
+notebook_point_goal.__module__ = "__main__"
+
+
+@pytest.mark.integration
+def test_a_factory_in_main_steps_in_this_process_where_the_default_would_split_the_envs(tmp_path, monkeypatch):
+    """4 workers' 8 envs on 2 cores would step in 2 processes, which cannot import a notebook's factory."""
+    monkeypatch.setenv("HERKIT_CORES", "2")
+    run = herkit.train(notebook_point_goal, epochs=1, workers=4, out=tmp_path / "run", verbose=False, **TINY)
+    assert run.config.env.env_id == "__main__:notebook_point_goal" and len(rows(run.path)) == 1
+
+
 @pytest.mark.integration
 def test_ctrl_c_in_python_checkpoints_then_raises_keyboard_interrupt_and_resume_is_exact(tmp_path):
     script = textwrap.dedent(f"""

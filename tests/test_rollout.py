@@ -187,3 +187,64 @@ def test_env_processes_default_follows_the_cores():
     assert env_processes(None, 4, True, cores=16, envs=8) == 4
     assert env_processes(3, 4, False, cores=2, envs=8) == 3
     assert env_processes(0, 4, False, cores=2, envs=8) == 0
+    assert env_processes(None, 2, False, cores=16, envs=32) == 2  # spare cores: per worker, not per 4 envs
+    assert env_processes(None, 4, False, cores=5, envs=8) == 4
+    assert env_processes(None, 4, True, cores=1, envs=8) == 1  # overlap needs a process even on one core
+    # an env only this process can make (a factory in __main__): the learner's own, whatever the cores
+    assert env_processes(None, 4, False, cores=2, envs=8, spawnable=False) == 0
+    assert env_processes(None, 4, False, cores=16, envs=8, spawnable=False) == 0
+    assert env_processes(2, 4, False, cores=2, envs=8, spawnable=False) == 2  # as the user said
+
+
+def test_envs_defined_in_main_are_made_in_this_process_only():
+    import gymnasium as gym
+
+    from herkit.core.envs import made_in_this_process_only, register_factory
+    from tests.goal_envs import make_point_goal
+
+    def factory():
+        return make_point_goal()
+
+    factory.__module__, factory.__qualname__ = "__main__", "notebook_factory"
+    try:
+        assert made_in_this_process_only(register_factory(factory)) is True  # __main__:notebook_factory
+        gym.register("NotebookPoint-v0", entry_point=factory)
+        assert made_in_this_process_only("NotebookPoint-v0") is True
+        gym.register("NotebookPointByName-v0", entry_point="__main__:PointGoalEnv")
+        assert made_in_this_process_only("NotebookPointByName-v0") is True
+    finally:
+        for name in ("__main__:notebook_factory", "NotebookPoint-v0", "NotebookPointByName-v0"):
+            gym.registry.pop(name, None)
+    assert made_in_this_process_only("FetchReach-v4") is False
+    assert made_in_this_process_only("tests.goal_envs:PointGoal-v0") is False
+    assert made_in_this_process_only(register_factory(make_point_goal)) is False  # tests.goal_envs:make_point_goal
+
+
+def test_a_worker_names_the_failing_env_by_its_index_in_the_whole_pool():
+    """Envs 2 and 3 live in worker 1 as its envs 0 and 1; the error must say env 2."""
+    env_id = "tests.goal_envs:FaultyPoint-v0"
+    with EnvPool(env_id, 4, processes=2, kwargs={"fault": "nan_obs", "at": 2}) as pool:
+        pool.reset([10, 11, 12, 13])
+        pool.step(np.zeros((4, 2), np.float32))
+        pool.reset([20, 21, 22, 23])  # the second episode, where FaultyPoint goes wrong at step 2
+        only_worker_1 = np.array([False, False, True, True])
+        pool.step(np.zeros((4, 2), np.float32), only_worker_1)
+        with pytest.raises(WorkerError, match=r"rollout worker 1 .*\(env 2, episode seed 22\) at step 2: "):
+            pool.step(np.zeros((4, 2), np.float32), only_worker_1)
+
+
+def test_a_pool_that_fails_to_start_leaves_no_worker_behind(monkeypatch):
+    import multiprocessing as mp
+
+    real = EnvPool._receive
+
+    def second_fails(self, i):
+        if i == 1:
+            raise WorkerError("rollout worker 1 did not answer (injected)")
+        return real(self, i)
+
+    monkeypatch.setattr(EnvPool, "_receive", second_fails)
+    before = set(mp.active_children())
+    with pytest.raises(WorkerError, match="injected"):
+        EnvPool("FetchReach-v4", 4, processes=2)
+    assert set(mp.active_children()) <= before  # worker 0 started fine and was closed with the pool

@@ -11,6 +11,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -84,6 +85,12 @@ def test_rollout_bench_steps_the_same_episodes_in_every_process_split(tmp_path):
     assert result["rows"][0]["time_vs_first"] == result["rows"][3]["time_vs_first"] == 1.0
     assert all(r["s_per_20k_steps"] == pytest.approx(20_000 / r["steps_per_s"], rel=1e-2) for r in result["rows"])
     assert all(r["idle_step_us"] > 0 for r in result["rows"])
+    # the check itself: two envs' rows swapped, or one success flipped, is another digest
+    digest = runpy.run_path(str(ROOT / "benchmarks" / "rollout_bench.py"), run_name="t")["episodes_digest"]
+    episodes = {"obs": np.arange(12, dtype=np.float32).reshape(2, 3, 2), "success": np.array([0.0, 1.0], np.float32)}
+    assert digest(episodes) != digest({**episodes, "obs": episodes["obs"][::-1]})
+    assert digest(episodes) != digest({**episodes, "success": np.array([1.0, 1.0], np.float32)})
+    assert digest(episodes) == digest({k: v.copy() for k, v in episodes.items()})
 
 
 SHELL_PROGRAMS = sorted([*ROOT.glob("benchmarks/*.sh"), *ROOT.glob("scripts/*.sh")])

@@ -52,6 +52,15 @@ def _defined_in(entry_point: Any, module: str) -> bool:
     return bool(where) and (where == module or where.startswith(module + "."))
 
 
+def made_in_this_process_only(env_id: str) -> bool:
+    """Whether ``env_id`` names an env that a fresh (spawned) process cannot make: one whose factory or
+    registration lives in ``__main__`` (a notebook, a script's top level)."""
+    if env_id.split(":")[0] == "__main__":
+        return True
+    spec = gym.registry.get(env_id)
+    return spec is not None and _defined_in(spec.entry_point, "__main__")
+
+
 def _import_env_module(env_id: str) -> str:
     """For Gymnasium's ``module:EnvId`` syntax, import the module (which registers the env); return the id."""
     if ":" not in env_id:

@@ -57,8 +57,9 @@ class _Envs:
     the env's own ``compute_reward`` (the goal-env invariant HER relies on) is a WorkerError naming the
     env, the seed of its episode, the step and the key, and nothing of that step is kept."""
 
-    def __init__(self, env_id: str, n: int, fast_obs: bool, kwargs: dict[str, Any]) -> None:
-        self.env_id = env_id
+    def __init__(self, env_id: str, n: int, fast_obs: bool, kwargs: dict[str, Any], first: int = 0) -> None:
+        """``first``: the pool-wide index of this list's first env (a worker process holds a slice)."""
+        self.env_id, self.first = env_id, first
         self.envs = [make_env(env_id, kwargs, fast_obs=fast_obs) for _ in range(n)]
         self.n_envs = n
         self._last: list[tuple[Any, ...]] = []  # each env's last step, repeated while it is not stepped
@@ -75,7 +76,7 @@ class _Envs:
         return _stack(observations)
 
     def _where(self, i: int) -> str:
-        return f"{self.env_id} (env {i}, episode seed {self.seeds[i]}) at step {self.t}"
+        return f"{self.env_id} (env {self.first + i}, episode seed {self.seeds[i]}) at step {self.t}"
 
     def _check(self, i: int, obs: dict[str, Any], reward: Any = None, info: Any = None) -> None:
         for key, shape in self.shapes.items():
@@ -154,11 +155,11 @@ def _collect_in_worker(envs: _Envs, cache: dict[str, Any], data: tuple[Any, ...]
     return run_episodes(envs, cache["spec"], act, seeds, noise, rng)
 
 
-def _worker_main(conn: Connection, env_id: str, n: int, fast_obs: bool, kwargs: dict[str, Any]) -> None:
+def _worker_main(conn: Connection, env_id: str, n: int, fast_obs: bool, kwargs: dict[str, Any], first: int) -> None:
     # Ctrl-C goes to the whole process group; the parent decides what to do.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
-        envs = _Envs(env_id, n, fast_obs, kwargs)  # a MODULE:ID env imports its module here too
+        envs = _Envs(env_id, n, fast_obs, kwargs, first)  # a MODULE:ID env imports its module here too
         cache: dict[str, Any] = {}
         conn.send(("ok", None))
         while True:
@@ -203,15 +204,20 @@ class EnvPool:
         processes = min(processes, n_envs)
         self.splits = [len(s) for s in np.array_split(np.arange(n_envs), processes)]
         ctx = mp.get_context("spawn")  # no fork of a process holding torch threads
-        for n in self.splits:
-            parent, child = ctx.Pipe()
-            proc = ctx.Process(target=_worker_main, args=(child, env_id, n, fast_obs, dict(kwargs or {})), daemon=True)
-            proc.start()
-            child.close()
-            self.procs.append(proc)
-            self.conns.append(parent)
-        for i in range(len(self.procs)):
-            self._receive(i)
+        try:
+            for first, n in zip(np.cumsum([0, *self.splits[:-1]]), self.splits, strict=True):
+                parent, child = ctx.Pipe()
+                args = (child, env_id, n, fast_obs, dict(kwargs or {}), int(first))
+                proc = ctx.Process(target=_worker_main, args=args, daemon=True)
+                proc.start()
+                child.close()
+                self.procs.append(proc)
+                self.conns.append(parent)
+            for i in range(len(self.procs)):
+                self._receive(i)
+        except BaseException:  # a worker that failed to start: the others must not outlive the pool
+            self.close()
+            raise
 
     def _receive(self, i: int) -> Any:
         conn, proc = self.conns[i], self.procs[i]
@@ -316,19 +322,23 @@ class EnvPool:
 MIN_ENVS_PER_PROCESS = 4
 
 
-def default_rollout_processes(setting: int | None, workers: int, overlap: bool, cores: int, envs: int) -> int:
+def default_rollout_processes(
+    setting: int | None, workers: int, overlap: bool, cores: int, envs: int, spawnable: bool = True
+) -> int:
     """How many processes step the ``envs`` rollout envs: ``setting`` if given; with overlap (which
-    needs them) one per worker up to the cores the learner leaves free; else one per worker when there
-    are several and the cores outnumber them. Where cores are scarce (no more than the workers), the
-    envs split over the cores when each process gets at least MIN_ENVS_PER_PROCESS of them (a 4-worker
-    Fetch run's 8 envs on 2 cores: 2 processes), else 0 (the learner's own): with fewer envs a process
-    the pipe round trips cost more than stepping in parallel gains (docs/performance.md). The episodes
-    are the same either way.
+    needs them) one per worker up to the cores the learner leaves free; else 0 (the learner's own) for
+    an env that a spawned process cannot make (``spawnable`` False: a factory in ``__main__``); else one
+    per worker when there are several and the cores outnumber them. Otherwise the envs split over the
+    cores when each process gets at least MIN_ENVS_PER_PROCESS of them (a 4-worker Fetch run's 8 envs
+    on 2 cores: 2 processes), else 0: with fewer envs a process the pipe round trips cost more than
+    stepping in parallel gains (docs/performance.md). The episodes are the same either way.
     """
     if setting is not None:
         return setting
     if overlap:  # the learner keeps a core; the workers share the others
         return min(workers, max(1, cores - 1))
+    if not spawnable:
+        return 0
     if 1 < workers < cores:
         return workers
     split = min(cores, envs // MIN_ENVS_PER_PROCESS)

@@ -37,7 +37,7 @@ from herkit.agents.normalizer import InputNormalizer
 from herkit.agents.policy import Policy
 from herkit.core import faults, registry
 from herkit.core.config import AUTO, Config, ConfigError, resolve
-from herkit.core.envs import probe
+from herkit.core.envs import made_in_this_process_only, probe
 from herkit.core.errors import TrainingError
 from herkit.core.machine import available_cores, bf16_kernels, peak_rss_mb, resolve_device
 from herkit.core.timing import Timers
@@ -303,7 +303,12 @@ class Trainer:
         tb = TensorBoard(self.paths.tensorboard if main else None, purge_step=purge)
         envs = self.local_workers * t.rollouts_per_worker
         processes = default_rollout_processes(
-            t.rollout_processes, self.local_workers, t.overlap_rollouts, self.cores, envs
+            t.rollout_processes,
+            workers=self.local_workers,
+            overlap=t.overlap_rollouts,
+            cores=self.cores,
+            envs=envs,
+            spawnable=not made_in_this_process_only(self.spec.env_id),
         )
         try:
             with EnvPool(
