@@ -31,12 +31,13 @@ for key in "$@"; do
 done
 [ $# -eq 0 ] || "$py" - "$clocks" "$results/clocks.json" "$@" <<'PY'
 import json, sys
+from herkit.lab.solve import merge_clocks
 new, committed, keys = json.load(open(sys.argv[1])), sys.argv[2], sys.argv[3:]
 clocks = json.load(open(committed))
 missing = [k for k in keys if k not in new]
 if missing:
     sys.exit(f"time_to_solve_report: no clock for {', '.join(missing)} in {sys.argv[1]}")
-clocks.update({k: new[k] for k in keys})
+clocks = merge_clocks(clocks, new, keys)  # a resumed run keeps its first part's timing
 open(committed, "w").write(json.dumps(clocks, indent=1) + "\n")
 print(f"clocks of {', '.join(keys)} -> {committed}")
 PY

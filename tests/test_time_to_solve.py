@@ -338,23 +338,45 @@ def test_run_sweep_keeps_a_resumed_runs_first_timing_and_times_a_restarted_one_a
         def finished(self):
             return self.done
 
-    runs = [Run(1), Run(2)]
-    RunDir(runs[0].out).latest().parent.mkdir(parents=True)
-    RunDir(runs[0].out).latest().write_bytes(b"x")  # s1 left a checkpoint; s2 did not
+    runs = [Run(1), Run(2), Run(3)]
+    for run in (runs[0], runs[2]):  # s1 and s3 left a checkpoint; s2 did not
+        RunDir(run.out).latest().parent.mkdir(parents=True)
+        RunDir(run.out).latest().write_bytes(b"x")
     spec = type("Spec", (), {"runs": runs, "out": tmp_path, "spec_path": tmp_path / "s.toml", "log": print})
     monkeypatch.setattr(time_to_solve.sweep, "load", lambda path, log: spec)
     monkeypatch.setattr(time_to_solve.sweep, "Sweep", lambda runs, *a: type("S", (), {"runs": runs})())
     monkeypatch.setattr(time_to_solve.sweep, "run", lambda single: setattr(single.runs[0], "done", True) or 0)
     clocks = {"E/v/s1": {"before": 30.0}, "E/v/s2": {"before": 31.0}}
-    timings = iter([70.0, 71.0, 72.0, 73.0])
+    timings = iter([70.0, 71.0, 72.0, 73.0, 74.0, 75.0])
     time_to_solve.run_sweep(
         tmp_path / "s.toml", clocks, "FetchPush-v4", lambda: None, set(), clock=lambda env, seed: next(timings)
     )  # fmt: skip
     assert clocks == {
         "E/v/s1": {"before": 30.0, "resumed": [70.0], "after": 71.0},
         "E/v/s2": {"before": 72.0, "after": 73.0},
+        "E/v/s3": {"before": 74.0, "started_earlier": True, "after": 75.0},  # its first timing is elsewhere
     }
     assert time_to_solve.clock_seconds(clocks["E/v/s1"]) == 50.5  # before and after, not the resumption
+
+
+def test_merging_a_resumed_runs_clocks_keeps_its_first_parts_timing():
+    committed = {"E/v/s2": {"before": 52.5}, "E/v/s3": {"before": 40.0}, "E/v/s9": {"before": 1.0, "after": 2.0}}
+    new = {
+        "E/v/s2": {"before": 48.0, "started_earlier": True, "after": 63.8},  # resumed through another -o file
+        "E/v/s3": {"before": 45.0, "after": 47.0},  # started again from scratch: its own timings
+        "E/v/s4": {"before": 50.0, "started_earlier": True},  # nothing committed to merge with: kept as is
+    }
+    merged = time_to_solve.merge_clocks(committed, new, ["E/v/s2", "E/v/s3", "E/v/s4"])
+    assert merged == {
+        "E/v/s2": {"before": 52.5, "resumed": [48.0], "after": 63.8},
+        "E/v/s3": {"before": 45.0, "after": 47.0},
+        "E/v/s4": {"before": 50.0, "started_earlier": True},
+        "E/v/s9": {"before": 1.0, "after": 2.0},  # keys not named are left alone
+    }
+    assert time_to_solve.clock_seconds(merged["E/v/s2"]) == pytest.approx((52.5 + 63.8) / 2)
+    twice = time_to_solve.merge_clocks(merged, {"E/v/s2": {"before": 70.0, "started_earlier": True}}, ["E/v/s2"])
+    assert twice["E/v/s2"] == {"before": 52.5, "resumed": [48.0, 70.0]}  # a second resume, not yet finished
+    assert committed["E/v/s2"] == {"before": 52.5}  # the committed dict itself is not changed
 
 
 def test_the_median_rows_wall_steps_and_sb3_epochs_count_a_failure_as_later_than_any_solve():

@@ -154,6 +154,25 @@ def clock_seconds(clock: float | dict[str, float] | None) -> float | None:
 Clock = Callable[[str, int], float]  # (env id, seed) -> seconds of one SB3 paper epoch on this machine
 
 
+def merge_clocks(committed: dict[str, Any], new: dict[str, Any], keys: list[str]) -> dict[str, Any]:
+    """The committed clocks with the ``keys`` of a later benchmark call's clocks file. A run that
+    resumed from a checkpoint in a call whose file had no timing of it (``started_earlier``: another
+    ``-o``, or a session that collected its first part as unfinished) keeps the committed "before" of
+    its first part; the later call's timings go under "resumed", its "after" stays the run's after."""
+    merged = dict(committed)
+    for key in keys:
+        entry, first = new[key], committed.get(key)
+        if entry.get("started_earlier") and isinstance(first, dict) and "before" in first:
+            later = [*first.get("resumed", []), entry["before"], *entry.get("resumed", [])]
+            entry = {
+                "before": first["before"],
+                "resumed": later,
+                **({"after": entry["after"]} if "after" in entry else {}),
+            }
+        merged[key] = entry
+    return merged
+
+
 def run_sweep(
     spec_path: Path,
     clocks: dict[str, Any],
@@ -168,8 +187,9 @@ def run_sweep(
     between two SB3 epoch timings (before, and after it if it finished); the runs in ``later``
     (variant, seed) last: finished runs from elsewhere (--extra) already stand in for them. A run that
     resumes from its checkpoint keeps its first "before" timing and adds the new one under "resumed"
-    (listed, not used: the clock is the mean of before and after); a run with no checkpoint starts
-    again and is timed again."""
+    (listed, not used: the clock is the mean of before and after); one that resumes with no timing in
+    ``clocks`` is marked ``started_earlier`` (merge_clocks puts its first timing back); a run with no
+    checkpoint starts again and is timed again."""
     assert clock is not None, "run_sweep needs the clock that times an SB3 epoch (benchmarks/time_to_solve.py's)"
     spec = sweep.load(spec_path, log=lambda line: print(line, flush=True))
     unknown = (variants or set()) - {r.variant for r in spec.runs}
@@ -182,6 +202,8 @@ def run_sweep(
         if timed and "before" in timed and RunDir(run.out).has_checkpoint():
             timed.setdefault("resumed", []).append(now)  # the run goes on: its first timing stays its clock
             what = "resumed after"
+        elif RunDir(run.out).has_checkpoint():  # resumed, but its first part was timed in another file
+            clocks[run.name], what = {"before": now, "started_earlier": True}, "resumed after (first timed elsewhere)"
         else:
             clocks[run.name], what = {"before": now}, "before it"  # a new run, or one started again
         save()
