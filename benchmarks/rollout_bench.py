@@ -27,7 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from herkit.core.envs import env_spec, make_env
+from herkit.core.envs import probe
+from herkit.core.spec import EnvSpec
 from herkit.runtime.rollout import EnvPool, run_episodes
 
 
@@ -38,11 +39,8 @@ def episodes_digest(episodes: dict[str, np.ndarray]) -> str:
     return digest.hexdigest()[:16]
 
 
-def time_rounds(pool: EnvPool, env_id: str, rounds: int, seed: int) -> tuple[float, int, str]:
+def time_rounds(pool: EnvPool, spec: EnvSpec, rounds: int, seed: int) -> tuple[float, int, str]:
     """Seconds for ``rounds`` batches of episodes, env steps taken, and the episodes' digest."""
-    env = make_env(env_id)
-    spec = env_spec(env, env_id)
-    env.close()
     rng = np.random.default_rng(seed)
 
     def act(obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -77,20 +75,18 @@ def time_envs(env_id: str, n_envs: int, processes: list[int], steps: int, repeat
     pools = {p: EnvPool(env_id, n_envs, processes=p) for p in processes}
     times: dict[int, list[float]] = {p: [] for p in processes}
     idle: dict[int, list[float]] = {p: [] for p in processes}
-    env = make_env(env_id)
-    action_dim = env_spec(env, env_id).action_dim
-    env.close()
+    spec, _ = probe(env_id)
     steps_done: dict[int, int] = {}
     try:
         for _ in range(2):  # warm-up: imports, first resets
             for pool in pools.values():
-                time_rounds(pool, env_id, 1, seed=0)
+                time_rounds(pool, spec, 1, seed=0)
         for repeat in range(repeats):
             digests = {}
             for p, pool in pools.items():
-                seconds, steps_done[p], digests[p] = time_rounds(pool, env_id, rounds, seed=repeat + 1)
+                seconds, steps_done[p], digests[p] = time_rounds(pool, spec, rounds, seed=repeat + 1)
                 times[p].append(seconds)
-                idle[p].append(idle_step_us(pool, action_dim))
+                idle[p].append(idle_step_us(pool, spec.action_dim))
             if len(set(digests.values())) != 1:
                 raise SystemExit(f"error: the contenders returned different episodes: {digests}")
     finally:

@@ -199,10 +199,11 @@ def run_sweep(
         if run.finished() or (variants and run.variant not in variants) or (seeds and run.seed not in seeds):
             continue
         timed, now = clocks.get(run.name), clock(clock_env, run.seed)
-        if timed and "before" in timed and RunDir(run.out).has_checkpoint():
+        resumes = RunDir(run.out).has_checkpoint()
+        if resumes and timed and "before" in timed:
             timed.setdefault("resumed", []).append(now)  # the run goes on: its first timing stays its clock
             what = "resumed after"
-        elif RunDir(run.out).has_checkpoint():  # resumed, but its first part was timed in another file
+        elif resumes:  # resumed, but its first part was timed in another file
             clocks[run.name], what = {"before": now, "started_earlier": True}, "resumed after (first timed elsewhere)"
         else:
             clocks[run.name], what = {"before": now}, "before it"  # a new run, or one started again

@@ -197,17 +197,18 @@ class EnvPool:
         self.local: _Envs | None = None
         self.procs: list[mp.process.BaseProcess] = []
         self.conns: list[Connection] = []
+        self.shares: list[slice] = []  # each worker's envs
         if processes <= 0:
             self.local = _Envs(env_id, n_envs, fast_obs, dict(kwargs or {}))
-            self.splits = [n_envs]
             return
-        processes = min(processes, n_envs)
-        self.splits = [len(s) for s in np.array_split(np.arange(n_envs), processes)]
+        # as slices of the pool's envs: computed once, used at every step
+        bounds = np.cumsum([0, *(len(s) for s in np.array_split(np.arange(n_envs), min(processes, n_envs)))])
+        self.shares = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
         ctx = mp.get_context("spawn")  # no fork of a process holding torch threads
         try:
-            for first, n in zip(np.cumsum([0, *self.splits[:-1]]), self.splits, strict=True):
+            for share in self.shares:
                 parent, child = ctx.Pipe()
-                args = (child, env_id, n, fast_obs, dict(kwargs or {}), int(first))
+                args = (child, env_id, share.stop - share.start, fast_obs, dict(kwargs or {}), share.start)
                 proc = ctx.Process(target=_worker_main, args=args, daemon=True)
                 proc.start()
                 child.close()
@@ -240,9 +241,7 @@ class EnvPool:
 
     def _broadcast(self, cmd: str, data: Sequence[Any] | np.ndarray, parts: int = 1) -> list[Any]:
         """Send each worker its envs' share of ``data`` (of each of ``parts`` sequences if more than one)."""
-        offsets = np.cumsum([0, *self.splits])
-        for i, conn in enumerate(self.conns):
-            share = slice(offsets[i], offsets[i + 1])
+        for conn, share in zip(self.conns, self.shares, strict=True):
             message = data[share] if parts == 1 else tuple(None if d is None else d[share] for d in data)
             try:
                 conn.send((cmd, message))
@@ -265,11 +264,9 @@ class EnvPool:
         # Plain arrays, not tensors: torch pickles tensors for multiprocessing through shared memory,
         # and the learner would then change the weights under the workers' feet.
         arrays = _map_tensors(policy_state, lambda t: t.detach().cpu().numpy().copy(), torch.Tensor)
-        offsets = np.cumsum([0, *self.splits])
-        for i, conn in enumerate(self.conns):
-            part = seeds[offsets[i] : offsets[i + 1]]
+        for i, (conn, share) in enumerate(zip(self.conns, self.shares, strict=True)):
             try:
-                conn.send(("collect", (arrays, part, int(explore_seeds[i]), exploration)))
+                conn.send(("collect", (arrays, seeds[share], int(explore_seeds[i]), exploration)))
             except (BrokenPipeError, ConnectionResetError):
                 pass  # collect_wait names the dead worker
 
@@ -316,8 +313,8 @@ class EnvPool:
         self.close()
 
 
-# Where cores are scarce, the envs split over them only when each process gets this many: a pipe
-# round trip with a step's data costs ~0.2 ms here, and on 2 cores 4 envs split in two stepped 1.14x
+# Where cores are scarce, the envs split over them only when each process gets this many: each step
+# costs a pipe round trip with its data, and on 2 cores 4 envs split in two stepped 1.14x
 # slower than in one process, 8 envs 0.84-0.87x and 16 0.71x (benchmarks/rollout_bench.py).
 MIN_ENVS_PER_PROCESS = 4
 
