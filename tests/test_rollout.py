@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from herkit.agents.exploration import Exploration
+from herkit.agents.exploration import Exploration, PolicySampling, explore_per_env
 from herkit.core.envs import EnvError, env_spec, make_env, probe
 from herkit.data.replay import ReplayBuffer
 from herkit.runtime.rollout import EnvPool, WorkerError, run_episodes
@@ -102,6 +102,63 @@ def test_exploration_noise_and_random_actions():
     assert 0.3 * (1 - 0.8**4) * 0.9 < uniform.mean() < 0.3 * (1 - 0.8**4) * 1.1 + 0.01
     none = Exploration(0.0, 0.0, 1.0)(np.full((5, 4), 0.5, np.float32), rng)
     assert np.array_equal(none, np.full((5, 4), 0.5))
+
+
+def _policy(env_id, stochastic, seed=0):
+    import torch
+
+    from herkit.agents.networks import Actor, GaussianActor
+    from herkit.agents.normalizer import InputNormalizer
+    from herkit.agents.policy import Policy
+
+    spec, _ = probe(env_id)
+    torch.manual_seed(seed)
+    kind = GaussianActor if stochastic else Actor
+    actor = kind(spec.obs_dim + spec.goal_dim, spec.action_dim, 16, 2, spec.max_action).eval()
+    normalizer = InputNormalizer(spec.obs_dim, spec.goal_dim, 200.0, 0.01, 5.0)
+    return Policy(actor, normalizer, spec, torch.device("cpu"))
+
+
+@pytest.mark.parametrize("stochastic", [False, True], ids=["noise", "sample"])
+def test_exploring_per_env_does_not_depend_on_how_the_envs_are_split(stochastic):
+    policy = _policy("FetchPush-v4", stochastic)
+    spec = policy.spec
+    exploration = PolicySampling() if stochastic else Exploration(0.2, 0.3, 1.0)
+    seeds = [3, 4, 5, 6]
+    whole = explore_per_env(policy, exploration, seeds)
+    halves = explore_per_env(policy, exploration, seeds[:2]), explore_per_env(policy, exploration, seeds[2:])
+    rng = np.random.default_rng(0)
+    for _ in range(5):  # step after step: each env's stream goes on where it was
+        obs, goal = rng.standard_normal((4, spec.obs_dim)), rng.standard_normal((4, spec.goal_dim))
+        expected = np.concatenate([halves[0](obs[:2], goal[:2]), halves[1](obs[2:], goal[2:])])
+        assert np.array_equal(whole(obs, goal), expected)
+    # Env 0's stream is seeds[0]'s: the same env alone explores the same way.
+    obs, goal = rng.standard_normal((4, spec.obs_dim)), rng.standard_normal((4, spec.goal_dim))
+    a, b = explore_per_env(policy, exploration, seeds), explore_per_env(policy, exploration, seeds[:1])
+    assert np.array_equal(a(obs, goal)[:1], b(obs[:1], goal[:1]))
+    assert not np.allclose(a(obs, goal), policy.act(obs, goal), atol=1e-3)  # it explores
+    with pytest.raises(ValueError, match="4 envs, the step has 3 rows"):
+        a(obs[:3], goal[:3])
+
+
+@pytest.mark.parametrize("stochastic", [False, True], ids=["noise", "sample"])
+def test_overlapped_collection_is_the_same_on_one_or_two_processes(stochastic):
+    """--overlap-rollouts explores in the rollout processes: one stream per env (not per process), so
+    a run's data do not depend on how many processes the machine's cores gave it."""
+    policy = _policy("FetchReach-v4", stochastic)
+    exploration = PolicySampling() if stochastic else Exploration(0.2, 0.3, 1.0)
+    seeds, explore_seeds = np.array([5, 6, 7, 8]), np.array([11, 12, 13, 14])
+    batches = []
+    for processes in (1, 2):
+        with EnvPool("FetchReach-v4", 4, processes=processes) as pool:
+            pool.collect_start(policy.state_dict(), seeds, explore_seeds, exploration)
+            batches.append(pool.collect_wait())
+    a, b = batches
+    for key in a.episodes:
+        assert np.array_equal(a.episodes[key], b.episodes[key]), key
+    assert np.array_equal(a.returns, b.returns)
+    first = policy.act(a.episodes["obs"][:, 0], a.episodes["desired_goal"][:, 0])
+    assert not np.allclose(a.episodes["action"][:, 0], first, atol=1e-3)  # they explored
 
 
 def test_process_pool_matches_local_pool():

@@ -3,7 +3,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,6 +41,28 @@ def behaviour(
     if isinstance(exploration, PolicySampling):
         return (lambda obs, goal: policy.sample(obs, goal, rng)), None
     return policy.act, exploration
+
+
+def explore_per_env(policy: Any, exploration: Exploration | PolicySampling, seeds: Sequence[int]) -> ActFn:
+    """An act function that explores each env (row) on its own: its own random stream (``seeds``, one
+    per env) and its own one-row forward pass, noise included.
+
+    The overlapped collection explores with it in each rollout process, so that an env's episode is
+    the same however many processes share the envs: one stream per process would change the draws
+    with the split, and a batched forward pass can differ in its last bit with the batch size."""
+    streams = [np.random.default_rng(int(s)) for s in seeds]
+    per_env = [behaviour(policy, exploration, rng) for rng in streams]
+
+    def act(obs: np.ndarray, goal: np.ndarray) -> np.ndarray:
+        if obs.shape[0] != len(streams):
+            raise ValueError(f"explore_per_env has {len(streams)} envs, the step has {obs.shape[0]} rows")
+        rows = []
+        for i, ((fn, noise), rng) in enumerate(zip(per_env, streams, strict=True)):
+            a = fn(obs[i : i + 1], goal[i : i + 1])
+            rows.append(noise(a, rng) if noise is not None else a)
+        return np.concatenate(rows)
+
+    return act
 
 
 def make_exploration(kind: str, noise_eps: float, random_eps: float, max_action: float) -> Exploration | PolicySampling:

@@ -54,7 +54,7 @@ class Collector:
     def _start(self) -> None:
         self.pending = {name: rng.bit_generator.state for name, rng in self.rngs.items()}
         seeds = self.rngs["env"].integers(0, 2**31 - 1, size=self.pool.n_envs)
-        explore_seeds = self.rngs["explore"].integers(0, 2**31 - 1, size=len(self.pool.procs))
+        explore_seeds = self.rngs["explore"].integers(0, 2**31 - 1, size=self.pool.n_envs)  # one stream an env
         self.pool.collect_start(self.policy.state_dict(), seeds, explore_seeds, self.exploration)
 
     def drop_pending(self) -> None:

@@ -15,7 +15,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from herkit.agents.exploration import ActFn, Exploration, PolicySampling, behaviour
+from herkit.agents.exploration import ActFn, Exploration, PolicySampling, explore_per_env
 from herkit.core import faults
 from herkit.core.envs import EnvSpec, make_env
 from herkit.core.errors import FaultError
@@ -141,7 +141,7 @@ def _collect_in_worker(envs: _Envs, cache: dict[str, Any], data: tuple[Any, ...]
     from herkit.agents.policy import Policy
     from herkit.core.envs import env_spec
 
-    arrays, seeds, explore_seed, exploration = data
+    arrays, seeds, explore_seeds, exploration = data
     policy_state = _map_tensors(arrays, torch.from_numpy, np.ndarray)
     if "policy" not in cache:
         torch.set_num_threads(1)  # the learner has the other cores
@@ -150,9 +150,7 @@ def _collect_in_worker(envs: _Envs, cache: dict[str, Any], data: tuple[Any, ...]
     policy = cache["policy"]
     policy.actor.load_state_dict(policy_state["actor"])
     policy.normalizer.load_state_dict(policy_state["normalizer"])
-    rng = np.random.default_rng(explore_seed)
-    act, noise = behaviour(policy, exploration, rng)
-    return run_episodes(envs, cache["spec"], act, seeds, noise, rng)
+    return run_episodes(envs, cache["spec"], explore_per_env(policy, exploration, explore_seeds), seeds)
 
 
 def _worker_main(conn: Connection, env_id: str, n: int, fast_obs: bool, kwargs: dict[str, Any], first: int) -> None:
@@ -256,7 +254,8 @@ class EnvPool:
         explore_seeds: np.ndarray,
         exploration: Exploration | PolicySampling,
     ) -> None:
-        """Start one exploring episode per env in the workers, acting with ``policy_state``; returns at once."""
+        """Start one exploring episode per env in the workers, acting with ``policy_state``; returns at once.
+        ``seeds`` and ``explore_seeds`` hold one value per env (its reset, and its exploration stream)."""
         if not self.conns:
             raise RuntimeError("collect_start needs worker processes (processes > 0)")
         import torch
@@ -264,9 +263,9 @@ class EnvPool:
         # Plain arrays, not tensors: torch pickles tensors for multiprocessing through shared memory,
         # and the learner would then change the weights under the workers' feet.
         arrays = _map_tensors(policy_state, lambda t: t.detach().cpu().numpy().copy(), torch.Tensor)
-        for i, (conn, share) in enumerate(zip(self.conns, self.shares, strict=True)):
+        for conn, share in zip(self.conns, self.shares, strict=True):
             try:
-                conn.send(("collect", (arrays, seeds[share], int(explore_seeds[i]), exploration)))
+                conn.send(("collect", (arrays, seeds[share], explore_seeds[share], exploration)))
             except (BrokenPipeError, ConnectionResetError):
                 pass  # collect_wait names the dead worker
 
