@@ -5,7 +5,7 @@ import time
 import numpy as np
 import pytest
 
-from herkit.agents.exploration import Exploration, PolicySampling, explore_per_env
+from herkit.agents.exploration import Exploration, PolicySampling, RowStreams, explore_rows
 from herkit.core.envs import EnvError, env_spec, make_env, probe
 from herkit.data.replay import ReplayBuffer
 from herkit.runtime.rollout import EnvPool, WorkerError, run_episodes
@@ -74,6 +74,8 @@ def test_episode_ends_success_and_terminated_follow_the_env(spec):
     assert batch.returns.tolist() == [-4.0, -2.0, -1.0, -4.0]
     obs = batch.episodes["obs"][:, :, 0]  # rows after an episode's end repeat its last observation
     assert obs[1].tolist() == [0, 1, 2, 3, 3, 3] and obs[2].tolist() == [0, 1, 2, 2, 2, 2]
+    moved = np.abs(batch.episodes["action"]).sum(axis=2) > 0  # and their actions are zeros
+    assert moved.tolist() == [[True] * 5, [True] * 3 + [False] * 2, [True] * 2 + [False] * 3, [True] * 5]
 
 
 def test_stored_rewards_equal_compute_reward():
@@ -120,25 +122,31 @@ def _policy(env_id, stochastic, seed=0):
 
 
 @pytest.mark.parametrize("stochastic", [False, True], ids=["noise", "sample"])
-def test_exploring_per_env_does_not_depend_on_how_the_envs_are_split(stochastic):
+def test_exploring_rows_does_not_depend_on_how_the_envs_are_split(stochastic):
     policy = _policy("FetchPush-v4", stochastic)
     spec = policy.spec
     exploration = PolicySampling() if stochastic else Exploration(0.2, 0.3, 1.0)
     seeds = [3, 4, 5, 6]
-    whole = explore_per_env(policy, exploration, seeds)
-    halves = explore_per_env(policy, exploration, seeds[:2]), explore_per_env(policy, exploration, seeds[2:])
+    whole = explore_rows(policy, exploration, seeds, 0, 4)
+    halves = explore_rows(policy, exploration, seeds[:2], 0, 4), explore_rows(policy, exploration, seeds[2:], 2, 4)
+    quarter = explore_rows(policy, exploration, seeds[1:2], 1, 4)
     rng = np.random.default_rng(0)
     for _ in range(5):  # step after step: each env's stream goes on where it was
         obs, goal = rng.standard_normal((4, spec.obs_dim)), rng.standard_normal((4, spec.goal_dim))
-        expected = np.concatenate([halves[0](obs[:2], goal[:2]), halves[1](obs[2:], goal[2:])])
-        assert np.array_equal(whole(obs, goal), expected)
-    # Env 0's stream is seeds[0]'s: the same env alone explores the same way.
-    obs, goal = rng.standard_normal((4, spec.obs_dim)), rng.standard_normal((4, spec.goal_dim))
-    a, b = explore_per_env(policy, exploration, seeds), explore_per_env(policy, exploration, seeds[:1])
-    assert np.array_equal(a(obs, goal)[:1], b(obs[:1], goal[:1]))
-    assert not np.allclose(a(obs, goal), policy.act(obs, goal), atol=1e-3)  # it explores
+        expected = whole(obs, goal)
+        assert np.array_equal(np.concatenate([halves[0](obs[:2], goal[:2]), halves[1](obs[2:], goal[2:])]), expected)
+        assert np.array_equal(quarter(obs[1:2], goal[1:2]), expected[1:2])
+    assert not np.allclose(whole(obs, goal), policy.act(obs, goal), atol=1e-3)  # it explores
+    if not stochastic:  # without noise: the batched policy.act of the whole pool, bit for bit
+        still = Exploration(0.0, 0.0, 1.0)
+        parts = [explore_rows(policy, still, seeds[i : i + 1], i, 4)(obs[i : i + 1], goal[i : i + 1]) for i in range(4)]
+        assert np.array_equal(np.concatenate(parts), policy.act(obs, goal))
     with pytest.raises(ValueError, match="4 envs, the step has 3 rows"):
-        a(obs[:3], goal[:3])
+        whole(obs[:3], goal[:3])
+    with pytest.raises(ValueError, match="not in a pool of 4"):
+        explore_rows(policy, exploration, seeds[:2], 3, 4)
+    with pytest.raises(ValueError, match="one row per stream"):
+        RowStreams([np.random.default_rng(0)] * 4).standard_normal((3, 2))
 
 
 @pytest.mark.parametrize("stochastic", [False, True], ids=["noise", "sample"])
@@ -149,14 +157,16 @@ def test_overlapped_collection_is_the_same_on_one_or_two_processes(stochastic):
     exploration = PolicySampling() if stochastic else Exploration(0.2, 0.3, 1.0)
     seeds, explore_seeds = np.array([5, 6, 7, 8]), np.array([11, 12, 13, 14])
     batches = []
-    for processes in (1, 2):
+    for processes, explore in ((1, explore_seeds), (2, explore_seeds), (4, explore_seeds), (2, explore_seeds + 1)):
         with EnvPool("FetchReach-v4", 4, processes=processes) as pool:
-            pool.collect_start(policy.state_dict(), seeds, explore_seeds, exploration)
+            pool.collect_start(policy.state_dict(), seeds, explore, exploration)
             batches.append(pool.collect_wait())
-    a, b = batches
-    for key in a.episodes:
-        assert np.array_equal(a.episodes[key], b.episodes[key]), key
-    assert np.array_equal(a.returns, b.returns)
+    a, *same, other = batches
+    for b in same:
+        for key in a.episodes:
+            assert np.array_equal(a.episodes[key], b.episodes[key]), key
+        assert np.array_equal(a.returns, b.returns) and np.array_equal(a.success, b.success)
+    assert not np.array_equal(a.episodes["action"], other.episodes["action"])  # the explore seeds are used
     first = policy.act(a.episodes["obs"][:, 0], a.episodes["desired_goal"][:, 0])
     assert not np.allclose(a.episodes["action"][:, 0], first, atol=1e-3)  # they explored
 

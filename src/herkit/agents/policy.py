@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from herkit.agents.exploration import Rng
 from herkit.agents.networks import ACTORS, Actor
 from herkit.agents.normalizer import InputNormalizer
 from herkit.core.spec import EnvSpec
@@ -43,7 +44,7 @@ class Policy:
         return self._run(self.actor, obs, goal)
 
     @torch.no_grad()
-    def sample(self, obs: np.ndarray, goal: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def sample(self, obs: np.ndarray, goal: np.ndarray, rng: Rng) -> np.ndarray:
         """Batched actions sampled from a stochastic (tanh-Gaussian) policy, the noise drawn from ``rng``."""
         actor = self.actor
         if not actor.stochastic:

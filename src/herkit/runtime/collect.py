@@ -30,7 +30,8 @@ class Collector:
         overlap: bool,
         timers: Timers,
     ) -> None:
-        """``rngs`` are the run's streams: "env" (reset seeds) and "explore" (exploration noise)."""
+        """``rngs`` are the run's streams: "env" (reset seeds) and "explore" (exploration noise, or with overlap
+        the seeds of each env's own exploration stream)."""
         self.pool, self.spec, self.policy, self.exploration = pool, spec, policy, exploration
         self.rngs, self.overlap, self.timers = rngs, overlap, timers
         self.pending: dict[str, Any] | None = None  # RNG states from before the collection in flight

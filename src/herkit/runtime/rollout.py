@@ -1,7 +1,8 @@
 """Env pools and episode collection, shared by training, testing and evaluation.
 
 Every env steps a whole batch of episodes in lock-step, with one batched policy
-call per step across all envs. With ``processes > 0`` the envs live in worker
+call per step across all envs (an overlapped collection acts in the workers, on
+a batch of the same shape). With ``processes > 0`` the envs live in worker
 processes (a minimal pipe protocol); a worker that dies is detected and named.
 """
 
@@ -15,7 +16,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from herkit.agents.exploration import ActFn, Exploration, PolicySampling, explore_per_env
+from herkit.agents.exploration import ActFn, Exploration, PolicySampling, explore_rows
 from herkit.core import faults
 from herkit.core.envs import EnvSpec, make_env
 from herkit.core.errors import FaultError
@@ -141,7 +142,7 @@ def _collect_in_worker(envs: _Envs, cache: dict[str, Any], data: tuple[Any, ...]
     from herkit.agents.policy import Policy
     from herkit.core.envs import env_spec
 
-    arrays, seeds, explore_seeds, exploration = data
+    arrays, seeds, explore_seeds, exploration, total = data
     policy_state = _map_tensors(arrays, torch.from_numpy, np.ndarray)
     if "policy" not in cache:
         torch.set_num_threads(1)  # the learner has the other cores
@@ -150,7 +151,8 @@ def _collect_in_worker(envs: _Envs, cache: dict[str, Any], data: tuple[Any, ...]
     policy = cache["policy"]
     policy.actor.load_state_dict(policy_state["actor"])
     policy.normalizer.load_state_dict(policy_state["normalizer"])
-    return run_episodes(envs, cache["spec"], explore_per_env(policy, exploration, explore_seeds), seeds)
+    act = explore_rows(policy, exploration, explore_seeds, envs.first, total)
+    return run_episodes(envs, cache["spec"], act, seeds)
 
 
 def _worker_main(conn: Connection, env_id: str, n: int, fast_obs: bool, kwargs: dict[str, Any], first: int) -> None:
@@ -265,7 +267,7 @@ class EnvPool:
         arrays = _map_tensors(policy_state, lambda t: t.detach().cpu().numpy().copy(), torch.Tensor)
         for conn, share in zip(self.conns, self.shares, strict=True):
             try:
-                conn.send(("collect", (arrays, seeds[share], explore_seeds[share], exploration)))
+                conn.send(("collect", (arrays, seeds[share], explore_seeds[share], exploration, self.n_envs)))
             except (BrokenPipeError, ConnectionResetError):
                 pass  # collect_wait names the dead worker
 
@@ -355,8 +357,8 @@ def run_episodes(
 
     An episode that the env ends early (terminated, or truncated by the env itself) keeps its own
     length: ``episodes["lengths"]``; ``episodes["terminated"]`` says whether the env terminated it.
-    Its rows after its end repeat its last observation. ``timers`` (optional) accumulates seconds
-    under "env" (reset, step) and "policy".
+    Its rows after its end repeat its last observation, and its actions there are zeros. ``timers``
+    (optional) accumulates seconds under "env" (reset, step) and "policy".
     """
     timers = timers if timers is not None else Timers()
     n, horizon = pool.n_envs, spec.horizon
@@ -399,6 +401,7 @@ def run_episodes(
                 desired[:, t + 1 :], actions[:, t + 1 :] = desired[:, t : t + 1], 0.0
                 break
     terminated_at_end |= ~ended & terminated  # ended by the env exactly at the time limit
+    actions[np.arange(horizon) >= lengths[:, None]] = 0.0  # after an episode's end: zeros, however the others ran
     episodes: dict[str, np.ndarray] = {"obs": obs, "achieved_goal": achieved, "desired_goal": desired}
     episodes.update(action=actions, lengths=lengths, terminated=terminated_at_end)
     return EpisodeBatch(episodes=episodes, success=final_success, returns=returns)
