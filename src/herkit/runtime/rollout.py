@@ -398,7 +398,7 @@ def run_episodes(
             active = ~ended
             if ended.all():
                 obs[:, t + 2 :], achieved[:, t + 2 :] = obs[:, t + 1 : t + 2], achieved[:, t + 1 : t + 2]
-                desired[:, t + 1 :], actions[:, t + 1 :] = desired[:, t : t + 1], 0.0
+                desired[:, t + 1 :] = desired[:, t : t + 1]  # the actions there: zeroed below
                 break
     terminated_at_end |= ~ended & terminated  # ended by the env exactly at the time limit
     actions[np.arange(horizon) >= lengths[:, None]] = 0.0  # after an episode's end: zeros, however the others ran
