@@ -73,8 +73,19 @@ def test_fast_preset_is_tqc_bf16_hidden_with_half_the_updates_and_everything_els
     back = from_dict(gone)
     assert back.train.preset == "renamed-since"
     assert dataclasses.replace(back, train=dataclasses.replace(back.train, preset="fast")) == fast
-    with pytest.raises(ConfigError, match="preset must be one of paper, fast"):
+    with pytest.raises(ConfigError, match="preset must be one of paper, fast, fast-pnp; got 'quick'"):
         make_config({"preset": "quick"})
+
+
+def test_fast_pnp_preset_is_fast_with_energy_prioritisation_and_nothing_else():
+    fast = resolve(make_config({"preset": "fast"}), 50, bf16_kernels=False)
+    pnp = resolve(make_config({"preset": "fast-pnp"}), 50, bf16_kernels=False)
+    assert (pnp.agent.algo, pnp.agent.precision, pnp.train.batches_per_cycle) == ("tqc", "fp32", 20)
+    assert (pnp.her.prioritization, fast.her.prioritization) == ("energy", "none")
+    assert _changed(pnp, fast) == {("train", "preset"), ("her", "prioritization")}
+    # EBP's own values stay the defaults (its PickAndPlace clip, temperature 1), and stay settable.
+    assert (pnp.her.energy_clip, pnp.her.energy_temperature) == (0.5, 1.0)
+    assert make_config({"preset": "fast-pnp", "prioritization": "none"}).her.prioritization == "none"
 
 
 def test_precision_auto_is_bf16_hidden_only_where_the_device_has_bf16_kernels():

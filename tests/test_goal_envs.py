@@ -60,6 +60,7 @@ def test_bad_envs_are_env_errors(env_id, kwargs, message):
         (["--env", POINT, "--env-kwargs", '{"speed": "fast"}'], "failed when first reset and stepped"),
         (["--env", "tests.goal_envs:WrongKeys-v0"], "WrongKeys-v0"),
         (["--env", "tests.broken_env_module:Any-v0"], "boom at import"),
+        (["--env", POINT, "--preset", "fast-pnp"], "prioritization energy reads the object's 3-D position"),
     ],
 )
 def test_bad_env_input_is_one_line_and_exit_2(capsys, tmp_path, argv, message):

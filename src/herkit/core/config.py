@@ -302,7 +302,8 @@ class TrainConfig:
         "paper",
         "named bundle of settings under the config file and the command line: paper (the paper's recipe) | "
         "fast (TQC+HER, bf16 hidden layers where the device has bf16 kernels, 20 updates a cycle: FetchPush solved "
-        "in 9-11 epochs; not the paper's)",
+        "in 9-11 epochs; not the paper's) | fast-pnp (fast with energy-based prioritisation: PickAndPlace's "
+        "fastest, a median epoch 22 against fast's 29; needs a 3-D object position in the achieved goal)",
     )
     epochs: int = _f(50, "training epochs", range=NON_NEGATIVE, resumable=True, baselines="n_epochs")
     stop_at_success: float | None = _f(
@@ -421,6 +422,10 @@ PRESETS: dict[str, dict[str, Any]] = {
     # half the paper's updates a cycle. Not the paper's recipe; the learner and precision can be
     # overridden like any preset value.
     "fast": {"algo": "tqc", "precision": "auto", "batches_per_cycle": 20},
+    # fast with episodes drawn by the energy the object gained (EBP, Zhao and Tresp 2018): on
+    # FetchPickAndPlace 0.9 at a median epoch 22 against fast's 29 (seeds 1-5, fp32), on FetchPush
+    # later (14 and 15 against 10 and 10), so a preset of its own rather than part of fast.
+    "fast-pnp": {"algo": "tqc", "precision": "auto", "batches_per_cycle": 20, "prioritization": "energy"},
 }
 
 # Old names: renamed keys map to their new name; the others are converted (or dropped) with a warning.
