@@ -6,10 +6,14 @@
     python benchmarks/update_bench.py --algo td3 sac tqc tqc-autograd --precision fp32 --batch 1024
     python benchmarks/update_bench.py --algo td3 tqc --n-step 1 3 --precision bf16-hidden --batch 1024
     python benchmarks/update_bench.py --algo td3 tqc --precision fp32 --batch 256 1024 --profile 20
+    python benchmarks/update_bench.py --algo tqc --precision fp32 --batch 1024 \
+        --variants '' n_quantiles=13 hidden_size=128 hidden_size=128,n_quantiles=13
 
 ``tqc-autograd`` is TQC with its quantile Huber loss written as plain autograd ops (the formula,
 as herkit had it before the fused loss): the alternative to ``tqc`` in the same run. ``--n-step``:
 multi-step targets (a random window of N states per transition: the target nets run on N x batch rows).
+``--variants``: learner settings to time side by side (comma-separated KEY=VALUE, as ``herkit train``
+takes them; '' is the default learner), e.g. TQC's quantile count or the hidden width (issue 33's levers).
 
 Prints ms per update with the spread over repeats, alternating the configurations
 (the machine is noisy), and writes JSON. On CUDA it synchronises around each timed block.
@@ -142,6 +146,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=None)
     parser.add_argument("--demos", action="store_true", help="half of each batch demo rows (BC + Q-filter)")
     parser.add_argument("--n-step", type=int, nargs="+", default=[1], help="multi-step targets over N states")
+    parser.add_argument(
+        "--variants", nargs="+", default=[""], metavar="KEY=VALUE[,KEY=VALUE]",
+        help="learner settings to time side by side, e.g. --variants '' n_quantiles=13 hidden_size=128 "
+        "('' is the default learner; a setting here overrides --precision's and --n-step's)",
+    )  # fmt: skip
     parser.add_argument("--json", default=None)
     parser.add_argument(
         "--profile", type=int, default=0, metavar="N",
@@ -153,18 +162,23 @@ def main(argv: list[str] | None = None) -> int:
         torch.set_num_threads(args.threads)
     torch.set_flush_denormal(True)
     device = torch.device(args.device)
-    cases = [(a, p, b, n) for b in args.batch for p in args.precision for a in args.algo for n in args.n_step]
+    variants = {v: dict(kv.split("=", 1) for kv in v.split(",") if kv) for v in args.variants}
+    cases = [
+        (a, p, b, n, v)
+        for b in args.batch for p in args.precision for a in args.algo for n in args.n_step for v in variants
+    ]  # fmt: skip
     learners, batches, flops, matmul_of = {}, {}, {}, {}
     matmuls: dict[tuple, tuple] = {}  # (critics, batch, hidden, dtype) -> (call, FLOPs)
-    for algo, precision, batch, n_step in cases:
+    for case in cases:
+        algo, precision, batch, n_step, variant = case
         overrides = {
             "algo": algo.removesuffix("-autograd"),
             "precision": precision,
             "n_step": n_step,
             **({"demos": "x"} if args.demos else {}),
+            **variants[variant],
         }
         cfg = resolve(make_config(overrides), PUSH.horizon)
-        case = (algo, precision, batch, n_step)
         learners[case] = make_learner(PUSH, cfg.agent, device, seed=0, demos=cfg.demos if args.demos else None)
         batches[case] = random_batch(batch, device, batch // 2 if args.demos else 0, n_step)
         time_updates(learners[case], batches[case], args.warmup, device, algo)  # warm-up
@@ -175,7 +189,7 @@ def main(argv: list[str] | None = None) -> int:
             matmuls[key] = hidden_matmul(*key, device)
             time_calls(matmuls[key][0], args.warmup, device)
         matmul_of[case] = key
-    times: dict[tuple[str, str, int, int], list[float]] = {c: [] for c in cases}
+    times: dict[tuple[str, str, int, int, str], list[float]] = {c: [] for c in cases}
     matmul_times: dict[tuple, list[float]] = {key: [] for key in matmuls}
     for _ in range(args.repeats):
         for case in cases:
@@ -185,13 +199,13 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"update on {device} ({torch.get_num_threads()} threads), ms per update, median of "
         f"{args.repeats} x {args.updates}{' (half demo rows)' if args.demos else ''}; ratio: this / the first "
-        "learner's (first --n-step's); the update's matmul GFLOP, its rate, and that rate over the hidden "
-        "layer's matmul alone (the same shape and dtype, timed in the same repeats)"
+        "learner's (first --n-step's, first --variants'); the update's matmul GFLOP, its rate, and that rate "
+        "over the hidden layer's matmul alone (the same shape and dtype, timed in the same repeats)"
     )
     rows = []
     for case, ms in times.items():
-        algo, precision, batch, n_step = case
-        first = statistics.median(times[(args.algo[0], precision, batch, args.n_step[0])])
+        algo, precision, batch, n_step, variant = case
+        first = statistics.median(times[(args.algo[0], precision, batch, args.n_step[0], args.variants[0])])
         key = matmul_of[case]
         matmul_ms = statistics.median(matmul_times[key])
         rate = flops[case] / statistics.median(ms) / 1e6  # GFLOP/s
@@ -201,6 +215,7 @@ def main(argv: list[str] | None = None) -> int:
             "precision": precision,
             "batch": batch,
             "n_step": n_step,
+            "variant": variant,
             "median_ms": statistics.median(ms),
             "min_ms": min(ms),
             "max_ms": max(ms),
@@ -212,6 +227,7 @@ def main(argv: list[str] | None = None) -> int:
         }
         rows.append(row)
         steps = f" n-step {n_step}" if len(args.n_step) > 1 else ""
+        steps += f" {variant or 'default'}" if len(args.variants) > 1 else ""
         print(
             f"  {algo:<12} {precision:<11} batch {batch:>5}{steps}: {row['median_ms']:7.2f} ms  "
             f"(min {row['min_ms']:.2f}, max {row['max_ms']:.2f})  {row['ratio_to_first']:.2f}x  "
@@ -223,7 +239,8 @@ def main(argv: list[str] | None = None) -> int:
         for row, case in zip(rows, times):
             shares = time_shares(learners[case], batches[case], args.profile, case[0])
             row["time_shares"] = shares
-            print(f"  {case[0]:<12} {case[1]:<11} batch {case[2]:>5}: " + ", ".join(
+            label = f" {case[4] or 'default'}" if len(args.variants) > 1 else ""
+            print(f"  {case[0]:<12} {case[1]:<11} batch {case[2]:>5}{label}: " + ", ".join(
                 f"{name.replace('_', ' ')} {share:.0%}" for name, share in shares.items()))  # fmt: skip
     if args.json:
         meta = {

@@ -53,6 +53,30 @@ def test_update_bench_times_every_learner_with_multi_step_windows(tmp_path):
     assert shares[("td3", 1)]["quantile_loss"] == 0 < shares[("tqc", 1)]["quantile_loss"]
 
 
+def test_update_bench_times_learner_variants_with_their_own_networks(tmp_path):
+    """--variants: each one's learner is built with its settings (the quantile-count and width levers of
+    issue 33), so its matmul work is the hand count for those shapes, not the default learner's."""
+    from tests.test_update_cost import hand_count
+
+    out = tmp_path / "u.json"
+    argv = ["--algo", "tqc", "--precision", "fp32", "--batch", "8", "--updates", "2", "--repeats", "1"]
+    argv += ["--variants", "", "n_quantiles=13", "hidden_size=128,n_quantiles=13", "--threads", "1"]
+    run = subprocess.run(
+        [sys.executable, str(ROOT / "benchmarks" / "update_bench.py"), *argv, "--json", str(out)],
+        check=True,
+        capture_output=True,
+        text=True,
+    )
+    rows = {r["variant"]: r for r in json.loads(out.read_text())["rows"]}
+    assert list(rows) == ["", "n_quantiles=13", "hidden_size=128,n_quantiles=13"]
+    assert rows[""]["gflop"] == pytest.approx(2 * hand_count("tqc") * 8 / 1e9)
+    assert rows["n_quantiles=13"]["gflop"] == pytest.approx(2 * hand_count("tqc", n_quantiles=13) * 8 / 1e9)
+    both = 2 * hand_count("tqc", hidden=128, n_quantiles=13) * 8 / 1e9
+    assert rows["hidden_size=128,n_quantiles=13"]["gflop"] == pytest.approx(both)
+    assert rows[""]["ratio_to_first"] == 1.0
+    assert " n_quantiles=13: " in run.stdout and " default: " in run.stdout
+
+
 def test_rollout_bench_steps_the_same_episodes_in_every_process_split(tmp_path):
     """The benchmark exits with an error when a split over processes changes an episode (a wrong
     concatenation order, a seed sent to the wrong env), so a run that writes its table passed that check."""
