@@ -202,6 +202,11 @@ def main(argv: list[str] | None = None) -> int:
         "learner's (first --n-step's, first --variants'); the update's matmul GFLOP, its rate, and that rate "
         "over the hidden layer's matmul alone (the same shape and dtype, timed in the same repeats)"
     )
+
+    def label(case: tuple) -> str:  # what tells the case apart beyond learner, precision and batch
+        steps = f" n-step {case[3]}" if len(args.n_step) > 1 else ""
+        return steps + (f" {case[4] or 'default'}" if len(args.variants) > 1 else "")
+
     rows = []
     for case, ms in times.items():
         algo, precision, batch, n_step, variant = case
@@ -226,10 +231,8 @@ def main(argv: list[str] | None = None) -> int:
             "fraction_of_hidden_matmul": rate / matmul_rate,
         }
         rows.append(row)
-        steps = f" n-step {n_step}" if len(args.n_step) > 1 else ""
-        steps += f" {variant or 'default'}" if len(args.variants) > 1 else ""
         print(
-            f"  {algo:<12} {precision:<11} batch {batch:>5}{steps}: {row['median_ms']:7.2f} ms  "
+            f"  {algo:<12} {precision:<11} batch {batch:>5}{label(case)}: {row['median_ms']:7.2f} ms  "
             f"(min {row['min_ms']:.2f}, max {row['max_ms']:.2f})  {row['ratio_to_first']:.2f}x  "
             f"{row['gflop']:.2f} GFLOP at {rate:.0f} GFLOP/s = {rate / matmul_rate:.2f} of the hidden matmul's "
             f"{matmul_rate:.0f}"
@@ -239,8 +242,7 @@ def main(argv: list[str] | None = None) -> int:
         for row, case in zip(rows, times):
             shares = time_shares(learners[case], batches[case], args.profile, case[0])
             row["time_shares"] = shares
-            label = f" {case[4] or 'default'}" if len(args.variants) > 1 else ""
-            print(f"  {case[0]:<12} {case[1]:<11} batch {case[2]:>5}{label}: " + ", ".join(
+            print(f"  {case[0]:<12} {case[1]:<11} batch {case[2]:>5}{label(case)}: " + ", ".join(
                 f"{name.replace('_', ' ')} {share:.0%}" for name, share in shares.items()))  # fmt: skip
     if args.json:
         meta = {

@@ -414,18 +414,21 @@ SECTIONS: dict[str, type] = {
     "demos": DemoConfig,
 }
 
+# The fastest setting measured to solve FetchPush (docs/performance.md, time to solve): another
+# learner (TQC+HER), bf16 hidden layers (where the device has bf16 kernels: precision auto), and
+# half the paper's updates a cycle. Not the paper's recipe; the learner and precision can be
+# overridden like any preset value.
+_FAST: dict[str, Any] = {"algo": "tqc", "precision": "auto", "batches_per_cycle": 20}
+
 # Named bundles of settings, applied under the config file and the command line.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
-    # The fastest setting measured to solve FetchPush (docs/performance.md, time to solve): another
-    # learner (TQC+HER), bf16 hidden layers (where the device has bf16 kernels: precision auto), and
-    # half the paper's updates a cycle. Not the paper's recipe; the learner and precision can be
-    # overridden like any preset value.
-    "fast": {"algo": "tqc", "precision": "auto", "batches_per_cycle": 20},
+    "fast": _FAST,
     # fast with episodes drawn by the energy the object gained (EBP, Zhao and Tresp 2018): on
     # FetchPickAndPlace 0.9 at a median epoch 22 against fast's 29 (seeds 1-5, fp32), on FetchPush
-    # later (14 and 15 against 10 and 10), so a preset of its own rather than part of fast.
-    "fast-pnp": {"algo": "tqc", "precision": "auto", "batches_per_cycle": 20, "prioritization": "energy"},
+    # later (14 and 15 against 10 and 10), so a preset of its own rather than part of fast, built on
+    # it so that it follows any change to fast.
+    "fast-pnp": {**_FAST, "prioritization": "energy"},
 }
 
 # Old names: renamed keys map to their new name; the others are converted (or dropped) with a warning.
