@@ -168,6 +168,25 @@ def test_the_batch_sampler_passes_the_setting_and_refuses_a_goal_without_a_posit
     assert sampler.priority == EnergyPriority(10.0, 1.0)
     tr, _ = sampler.sample()
     assert (tr.episode == 1).all()  # episode 0 never moved
+
+
+def test_a_temperature_other_than_the_default_reaches_the_draw():
+    # energies 0.5 and 2 (speeds 1 and 2): at temperature 0.5 the draw is 1 : 4^(1 / 0.51) = 1 : 15.1,
+    # at the default 1 it would be 1 : 3.95; the sampler must pass the setting and the buffer's kept
+    # weights must follow a change of temperature alone
+    spec = EnvSpec("Toy-v0", obs_dim=2, goal_dim=3, action_dim=2, max_action=1.0, horizon=5)
+    buffer = ReplayBuffer(spec, 100)
+    store_moving(buffer, [1.0, 2.0])
+    her = make_config({"prioritization": "energy", "energy_clip": 10.0, "energy_temperature": 0.5}).her
+    normalizer = InputNormalizer(2, 3, 200.0, 0.01, 5.0)
+    sampler = BatchSampler(buffer, normalizer, her, toy_reward, np.random.default_rng(1), "cpu", rows=20_000)
+    assert sampler.priority == EnergyPriority(10.0, 0.5)
+    tr, _ = sampler.sample()
+    sharp = 4.0 ** (1 / 0.51) / (1 + 4.0 ** (1 / 0.51))
+    assert (tr.episode == 1).mean() == pytest.approx(sharp, abs=0.01)  # 0.938; at temperature 1 0.798
+    default = buffer.episode_weights(EnergyPriority(10.0, 1.0))
+    assert default[1] == pytest.approx(4.0 ** (1 / 1.01) / (1 + 4.0 ** (1 / 1.01)))
+    assert buffer.episode_weights(EnergyPriority(10.0, 0.5))[1] == pytest.approx(sharp)
     flat = EnvSpec("Flat-v0", obs_dim=2, goal_dim=2, action_dim=2, max_action=1.0, horizon=5)
     with pytest.raises(ConfigError, match="Flat-v0's goal has 2 values"):
         BatchSampler(ReplayBuffer(flat, 100), InputNormalizer(2, 2, 200.0, 0.01, 5.0), her, toy_reward,

@@ -16,7 +16,10 @@ Where we differ from their code: a buffer in which no episode moved the object d
 weights divide by zero); the rotational term for the Shadow hand's quaternion goals, the energy terms'
 weights and the rank methods are not offered; the temperature must be > 0. Only the replay buffer is
 prioritised: demo rows, futureactual's real goals of other episodes and the normaliser's updates are
-drawn uniformly, as before. On an env whose episodes end early, the uniform draw picks a transition
+drawn uniformly, as before. The workers of one process share one buffer, so its episodes are weighed
+against all of the run's (under torchrun, each rank's against its own); Baselines' MPI workers, and so
+EBP's, each drew their share of a batch from their own buffer, which the uniform draw cannot tell
+apart and the energy draw can, slightly. On an env whose episodes end early, the uniform draw picks a transition
 among all stored ones, the energy draw an episode first (as EBP does). An episode in which the
 object never moved has energy 0 (or, with contact jitter, nearly 0) and is (almost) never drawn.
 """
