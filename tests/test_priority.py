@@ -168,6 +168,10 @@ def test_the_batch_sampler_passes_the_setting_and_refuses_a_goal_without_a_posit
     assert sampler.priority == EnergyPriority(10.0, 1.0)
     tr, _ = sampler.sample()
     assert (tr.episode == 1).all()  # episode 0 never moved
+    flat = EnvSpec("Flat-v0", obs_dim=2, goal_dim=2, action_dim=2, max_action=1.0, horizon=5)
+    with pytest.raises(ConfigError, match="Flat-v0's goal has 2 values"):
+        BatchSampler(ReplayBuffer(flat, 100), InputNormalizer(2, 2, 200.0, 0.01, 5.0), her, toy_reward,
+                     np.random.default_rng(1), "cpu", rows=256)  # fmt: skip
 
 
 def test_a_temperature_other_than_the_default_reaches_the_draw():
@@ -187,10 +191,6 @@ def test_a_temperature_other_than_the_default_reaches_the_draw():
     default = buffer.episode_weights(EnergyPriority(10.0, 1.0))
     assert default[1] == pytest.approx(4.0 ** (1 / 1.01) / (1 + 4.0 ** (1 / 1.01)))
     assert buffer.episode_weights(EnergyPriority(10.0, 0.5))[1] == pytest.approx(sharp)
-    flat = EnvSpec("Flat-v0", obs_dim=2, goal_dim=2, action_dim=2, max_action=1.0, horizon=5)
-    with pytest.raises(ConfigError, match="Flat-v0's goal has 2 values"):
-        BatchSampler(ReplayBuffer(flat, 100), InputNormalizer(2, 2, 200.0, 0.01, 5.0), her, toy_reward,
-                     np.random.default_rng(1), "cpu", rows=256)  # fmt: skip
 
 
 @pytest.mark.integration
