@@ -20,8 +20,8 @@ drawn uniformly, as before. The workers of one process share one buffer, so its 
 against all of the run's (under torchrun, each rank's against its own); Baselines' MPI workers, and so
 EBP's, each drew their share of a batch from their own buffer, which the uniform draw cannot tell
 apart and the energy draw can, slightly. On an env whose episodes end early, the uniform draw picks a
-transition among all stored ones, the energy draw an episode first (as EBP does). An episode in which the
-object never moved has energy 0 (or, with contact jitter, nearly 0) and is (almost) never drawn.
+transition among all stored ones, the energy draw an episode first (as EBP does). An episode in which
+the object never moved has energy 0 (or, with contact jitter, nearly 0) and is (almost) never drawn.
 """
 
 from __future__ import annotations
